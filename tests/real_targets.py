@@ -1,0 +1,205 @@
+"""Issue 10 (item 8) and issue 12 targets on the real recordings: NOT collected by pytest.
+
+The current feedback is known to fail on real people, so these checks are not in the suite. Each
+``check_*`` function runs the public ``coach`` command line on clips of ``tests/data/real/`` and
+returns a :class:`Result`; a test turns a target on by asserting ``check_x().passed`` once the
+new implementation meets it. ``python -m tests.real_targets`` prints every target's state.
+
+Targets (from the issues), and the clips they use:
+
+- a person's own rep after a 10-frame lead-in flags at most 1 joint (the rep itself, and the same
+  person's next rep, against rep 1 as the reference);
+- a rep twice as fast is reported faster: ``reps[].too_fast`` or ``tempo`` >= 1.3. No clip has a
+  real faster rep by the same person, so the faster rep is DERIVED (every second frame of rep 2);
+- a multi-rep video is counted right: all its complete reps, one fewer when rep 1 is the
+  reference (the issue's "3-rep home video gives 3 reps" needs a 3-rep clip, which we lack);
+- ``coach record`` finds the reps of a home video and 1 rep in a 1-rep gym video;
+- a visible forward lean flags the torso or the hips (no clip shows one: reported as no data).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.cli import main
+from tests.real_data import Clip, every_other_frame, load, write
+
+HOME, GYM, GYM_1REP = "cdc_half_squat_home", "fitnessscape_back_squat_gym", "fitnessscape_back_squat_gym_1rep"
+LEAD_IN = 10
+MAX_FLAGGED = 1
+FASTER_TEMPO = 1.3
+
+
+@dataclass
+class Result:
+    """A target's outcome: ``status`` is "pass", "fail" or "no data" (no clip to check it on)."""
+
+    target: str
+    status: str
+    detail: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "pass"
+
+
+def _coach(*args: str | Path) -> tuple[int, str]:
+    """Run ``coach ARGS`` in this process; its exit status and what it printed."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        try:
+            status = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse: an unknown command or option
+            status = exc.code if isinstance(exc.code, int) else 2
+    return status, out.getvalue()
+
+
+def feedback(reference: np.ndarray, attempt: np.ndarray, *extra: str) -> dict[str, Any]:
+    """``coach feedback --reference R --attempt A --out F`` on keypoint arrays; the JSON it wrote."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        out = root / "result.json"
+        status, printed = _coach("feedback", "--reference", write(root / "reference", reference),
+                                 "--attempt", write(root / "attempt", attempt), "--out", out, *extra)
+        if status != 0:
+            raise RuntimeError(f"coach feedback exited {status}: {printed.strip()[-300:]}")
+        return json.loads(out.read_text(encoding="utf-8"))
+
+
+def _rep_summary(result: dict[str, Any]) -> str:
+    reps = result.get("reps")
+    if reps is None:
+        return "no reps in the JSON"
+    return f"{len(reps)} reps " + ", ".join(
+        f"[{r.get('start_frame')}-{r.get('end_frame')} tempo {r.get('tempo')} too_fast {r.get('too_fast')}]"
+        for r in reps)
+
+
+def _flag_check(name: str, reference: np.ndarray, attempt: np.ndarray, what: str) -> Result:
+    result = feedback(reference, attempt)
+    flagged = result["flagged"]
+    status = "pass" if len(flagged) <= MAX_FLAGGED else "fail"
+    return Result(name, status, f"{what}: {len(flagged)} joints flagged ({', '.join(flagged) or 'none'}); "
+                                f"{_rep_summary(result)}", {"flagged": flagged, "reps": result.get("reps")})
+
+
+def check_own_rep_after_lead_in(clip: str = HOME, rep: int = 1) -> Result:
+    """The reference rep itself, with the recording's own 10 standing frames in front."""
+    c = load(clip)
+    return _flag_check(f"own rep after lead-in ({clip} rep {rep})", c.rep_keypoints(rep),
+                       c.rep_keypoints(rep, lead_in=LEAD_IN), f"rep {rep} vs itself after {LEAD_IN} standing frames")
+
+
+def check_next_rep_after_lead_in(clip: str = HOME) -> Result:
+    """Rep 2 (with its lead-in) scored against rep 1 of the same person."""
+    c = load(clip)
+    return _flag_check(f"same person's next rep ({clip})", c.rep_keypoints(1), c.rep_keypoints(2, lead_in=LEAD_IN),
+                       f"rep 2 after {LEAD_IN} standing frames vs rep 1")
+
+
+def _tempo_of(result: dict[str, Any]) -> tuple[float | None, bool | None]:
+    reps = result.get("reps") or []
+    if not reps:
+        return None, None
+    rep = max(reps, key=lambda r: (r.get("end_frame") or 0) - (r.get("start_frame") or 0))
+    return rep.get("tempo"), rep.get("too_fast")
+
+
+def check_faster_rep_reported_faster(clip: str = HOME) -> Result:
+    """Rep 2 at twice its speed (DERIVED: every second frame) against rep 1; and at its own speed."""
+    c = load(clip)
+    reference, attempt = c.rep_keypoints(1), c.rep_keypoints(2, lead_in=LEAD_IN)
+    normal, fast = feedback(reference, attempt), feedback(reference, every_other_frame(attempt))
+    (t_normal, f_normal), (t_fast, f_fast) = _tempo_of(normal), _tempo_of(fast)
+    name = f"twice as fast reported faster ({clip}, derived)"
+    if t_fast is None:
+        return Result(name, "fail", f"no reps in the JSON (own speed: {_rep_summary(normal)})",
+                      {"flagged_fast": fast["flagged"], "flagged_normal": normal["flagged"]})
+    ok = (f_fast is True or t_fast >= FASTER_TEMPO) and f_normal is not True
+    return Result(name, "pass" if ok else "fail",
+                  f"own speed: tempo {t_normal} too_fast {f_normal}; twice as fast: tempo {t_fast} too_fast {f_fast}",
+                  {"tempo": t_normal, "tempo_fast": t_fast})
+
+
+def check_reps_counted(clip: str = HOME) -> Result:
+    """The whole recording as the attempt, rep 1 as the reference: every complete rep is found."""
+    c = load(clip)
+    result = feedback(c.rep_keypoints(1), c.keypoints.copy())
+    expected = [(r.start, r.end) for r in c.reps]
+    found = result.get("reps")
+    name = f"reps counted ({clip}: {len(expected)} complete reps)"
+    if found is None:
+        return Result(name, "fail", f"no reps in the JSON; flagged {len(result['flagged'])} joints",
+                      {"flagged": result["flagged"]})
+    got = [(r.get("start_frame"), r.get("end_frame")) for r in found]
+    return Result(name, "pass" if len(got) == len(expected) else "fail", f"expected {expected}, found {got}",
+                  {"found": got})
+
+
+def _record(clip: Clip) -> Result:
+    name = f"coach record finds {len(clip.reps)} rep(s) ({clip.name})"
+    with tempfile.TemporaryDirectory() as tmp:
+        status, printed = _coach("record", "--exercise", "squat", "--from", clip.video,
+                                 "--model", Path(tmp) / "model.npz", "--json")
+    if status != 0:
+        return Result(name, "fail", f"exit {status}: {printed.strip().splitlines()[-1] if printed.strip() else ''}")
+    try:
+        found = json.loads(printed[printed.index("{"):])["reps_found"]
+    except (ValueError, KeyError) as exc:
+        return Result(name, "fail", f"no reps_found in the output ({exc})")
+    return Result(name, "pass" if found == len(clip.reps) else "fail", f"reps_found {found}", {"reps_found": found})
+
+
+def check_record_home_video() -> Result:
+    return _record(load(HOME))
+
+
+def check_record_gym_one_rep() -> Result:
+    return _record(load(GYM_1REP))
+
+
+def check_three_rep_home_video() -> Result:
+    return Result("3-rep home video gives 3 reps", "no data",
+                  "no clip with 3 complete reps; cdc_half_squat_home has 2 and a third cut off")
+
+
+def check_forward_lean() -> Result:
+    return Result("visible forward lean flags the torso or the hips", "no data",
+                  "no licensed clip shows a squat with a clear forward lean")
+
+
+TARGETS: tuple[Callable[[], Result], ...] = (
+    check_own_rep_after_lead_in,
+    lambda: check_own_rep_after_lead_in(GYM),
+    check_next_rep_after_lead_in,
+    lambda: check_next_rep_after_lead_in(GYM),
+    check_faster_rep_reported_faster,
+    lambda: check_faster_rep_reported_faster(GYM),
+    check_reps_counted,
+    lambda: check_reps_counted(GYM),
+    check_three_rep_home_video,
+    check_record_home_video,
+    check_record_gym_one_rep,
+    check_forward_lean,
+)
+
+
+def run_all() -> list[Result]:
+    return [target() for target in TARGETS]
+
+
+if __name__ == "__main__":
+    import logging
+
+    logging.disable(logging.WARNING)
+    for r in run_all():
+        print(f"{r.status.upper():8} {r.target}\n         {r.detail}")
