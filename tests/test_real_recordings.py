@@ -1,0 +1,196 @@
+"""The real recordings in tests/data/real: the data itself, and what the current feedback makes of it.
+
+The data checks hold the annotations to the frames (each rep goes from standing down and back up,
+nothing between the reps looks like a rep), the keypoints to the video (``coach pose`` on the
+shipped video gives the shipped keypoints) and every clip to a recorded source and licence.
+
+The current ``coach feedback`` is run on the clips and its verdicts printed (``pytest -s``); only
+that it runs and answers in its schema is asserted. The issue's targets on these clips are in
+``tests/real_targets.py`` and stay out of the suite until they pass.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from adapters.openpose import read_sequence
+from adapters.pose_estimator import mediapipe_available
+from controller.cli import main
+from gwr.body25 import JOINTS, N_JOINTS
+from tests.real_data import ROOT, clip_names, every_other_frame, load
+from tests.real_targets import LEAD_IN, feedback
+
+CLIPS = clip_names()
+LICENCE_WORDS = {"public-domain-us-gov": "public domain", "CC-BY-3.0": "Creative Commons Attribution 3.0"}
+STANDING_SHARE = 0.25  # of a clip's deepest hip excursion: at most this far down is still standing
+BOTTOM_SHARE = 0.8  # the annotated bottom lies within this share of the rep's own deepest point
+
+
+def test_the_clips_are_there() -> None:
+    assert {"cdc_half_squat_home", "fitnessscape_back_squat_gym", "fitnessscape_back_squat_gym_1rep"} <= set(CLIPS)
+
+
+def test_the_index_lists_exactly_the_clips_with_their_licences() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    listed = set(re.findall(r"\[`([a-z0-9_]+)`\]\(\1/SOURCE\.md\)", readme))
+    assert listed == set(CLIPS)
+    assert "MIT" in readme
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_each_clip_names_its_source_licence_and_changes(name: str) -> None:
+    clip = load(name)
+    source = (clip.directory / "SOURCE.md").read_text(encoding="utf-8")
+    licence = LICENCE_WORDS[clip.annotations["licence"]]
+    first_lines = "\n".join(source.splitlines()[:6])
+    assert f"**Licence: {licence}" in first_lines, f"{name}: SOURCE.md must open with its licence ({licence})"
+    assert re.search(r"\b[0-9a-f]{40}\b", source), f"{name}: SOURCE.md must name the commit the copy came from"
+    assert "commons.wikimedia.org/wiki/File:" in source
+    assert "## What we changed" in source
+    for rep in clip.reps:  # the annotation table in words matches the machine-readable one
+        assert f"{rep.start}-{rep.end}" in source
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_keypoints_are_openpose_body25_in_the_coach_frame(name: str) -> None:
+    clip = load(name)
+    a = clip.annotations
+    seq = read_sequence(clip.keypoint_dir)
+    assert len(seq) == a["frames"] == len(clip.keypoints)
+    assert seq.frames == list(range(a["frames"]))
+    assert all(p.name.startswith(f"{name}_") for p in seq.files)
+    assert seq.keypoints.shape == (a["frames"], N_JOINTS, 3)
+    width, height = a["keypoint_frame"]
+    found = seq.keypoints[..., 2] > 0
+    assert (seq.keypoints[..., 0][found] >= 0).all() and (seq.keypoints[..., 0][found] <= width).all()
+    assert (seq.keypoints[..., 1][found] >= 0).all() and (seq.keypoints[..., 1][found] <= height).all()
+    assert (seq.keypoints[..., 2] <= 1).all()
+    assert (seq.n_people <= 1).all()  # one person in these clips
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_the_video_is_the_one_the_keypoints_were_made_from(name: str) -> None:
+    clip = load(name)
+    a = clip.annotations
+    assert hashlib.sha256(clip.video.read_bytes()).hexdigest() == a["video_sha256"]
+    assert clip.video.stat().st_size < 2 * 2**20
+    capture = cv2.VideoCapture(str(clip.video))
+    try:
+        assert capture.isOpened()
+        size = [int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))]
+        fps = capture.get(cv2.CAP_PROP_FPS)
+        count = 0
+        while capture.read()[0]:
+            count += 1
+    finally:
+        capture.release()
+    assert size == a["video_size"] and size[0] <= 480 and size[1] <= 320
+    assert fps == pytest.approx(a["fps"], rel=1e-4)
+    assert count == a["frames"]
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_reps_are_ordered_inside_the_clip_and_the_person_is_seen_throughout(name: str) -> None:
+    clip = load(name)
+    assert clip.reps and [r.index for r in clip.reps] == list(range(1, len(clip.reps) + 1))
+    previous_end = -1
+    for rep in clip.reps:
+        assert previous_end < rep.start < rep.bottom[0] <= rep.bottom[1] < rep.end < len(clip.keypoints)
+        assert rep.start >= LEAD_IN and not clip.missing[rep.start - LEAD_IN:rep.end + 1].any()
+        assert rep.label == "correct"
+        previous_end = rep.end
+    for segment in clip.annotations["segments"]:
+        assert 0 <= segment["start"] <= segment["end"] < len(clip.keypoints) and segment["what"]
+
+
+def _excursion(name: str) -> tuple[np.ndarray, float]:
+    """How far the mid hip is below its standing height per frame (px), and the clip's deepest."""
+    clip = load(name)
+    hip = clip.hip_height()
+    outside = np.ones(len(hip), dtype=bool)
+    for rep in clip.reps:
+        outside[rep.start:rep.end + 1] = False
+    standing = float(np.nanmedian(hip[outside]))
+    down = hip - standing
+    return down, float(np.nanmax(down))
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_each_annotated_rep_goes_from_standing_down_and_back_up(name: str) -> None:
+    clip = load(name)
+    down, deepest = _excursion(name)
+    height = np.ptp(clip.keypoints[clip.reps[0].start, :, 1][clip.keypoints[clip.reps[0].start, :, 2] > 0])
+    assert deepest > 0.1 * height  # a squat, not a sway
+    for rep in clip.reps:
+        for edge in (rep.start - 1, rep.start, rep.end, rep.end + 1):
+            assert down[edge] < STANDING_SHARE * deepest, f"{name} rep {rep.index}: not standing at frame {edge}"
+        own = np.nanmax(down[rep.start:rep.end + 1])
+        assert own > 0.6 * deepest, f"{name} rep {rep.index} is much shallower than the others"
+        bottom = down[rep.bottom[0]:rep.bottom[1] + 1]
+        assert (bottom >= BOTTOM_SHARE * own).all(), f"{name} rep {rep.index}: the bottom is not where annotated"
+        assert int(np.nanargmax(down[rep.start:rep.end + 1])) + rep.start in range(rep.bottom[0], rep.bottom[1] + 1)
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_nothing_between_the_annotated_reps_looks_like_a_rep(name: str) -> None:
+    clip = load(name)
+    down, deepest = _excursion(name)
+    inside = np.zeros(len(down), dtype=bool)
+    for rep in clip.reps:
+        inside[rep.start:rep.end + 1] = True
+    outside = down[~inside & ~np.isnan(down)]
+    assert outside.max() < 0.5 * deepest, f"{name}: an unannotated excursion of {outside.max():.0f} px"
+
+
+def test_the_one_rep_gym_clip_is_the_start_of_the_gym_clip() -> None:
+    whole, cut = load("fitnessscape_back_squat_gym"), load("fitnessscape_back_squat_gym_1rep")
+    assert [(r.start, r.end) for r in cut.reps] == [(r.start, r.end) for r in whole.reps[:1]]
+    n = len(cut.keypoints)
+    assert np.abs(cut.keypoints[:, :, :2] - whole.keypoints[:n, :, :2]).mean() < 1.0
+
+
+def test_every_other_frame_halves_a_rep() -> None:
+    rep = load("cdc_half_squat_home").rep_keypoints(2)
+    fast = every_other_frame(rep)
+    assert len(fast) == (len(rep) + 1) // 2 and np.array_equal(fast[1], rep[2])
+
+
+@pytest.mark.skipif(not mediapipe_available(), reason="mediapipe ([camera] extra) not installed")
+def test_coach_pose_on_the_shipped_video_gives_the_shipped_keypoints(tmp_path: Path) -> None:
+    clip = load("fitnessscape_back_squat_gym_1rep")
+    out = tmp_path / "pose"
+    assert main(["pose", str(clip.video), "--out", str(out), "--prefix", clip.name]) == 0
+    fresh = read_sequence(out)
+    assert [p.name for p in fresh.files] == [p.name for p in read_sequence(clip.keypoint_dir).files]
+    both = (fresh.keypoints[..., 2] > 0) & (clip.keypoints[..., 2] > 0)
+    assert both.mean() > 0.95
+    assert np.abs(fresh.keypoints[..., :2] - clip.keypoints[..., :2])[both].mean() < 1.0
+
+
+# ------------------------------------------------------------------ the current feedback on them
+
+
+SCENARIOS = [(name, case) for name in ("cdc_half_squat_home", "fitnessscape_back_squat_gym")
+             for case in ("own rep", "own rep after lead-in", "next rep after lead-in", "whole clip")]
+
+
+@pytest.mark.parametrize(("name", "case"), SCENARIOS)
+def test_current_feedback_runs_on_the_real_clips_and_says_what_it_flags(name: str, case: str) -> None:
+    clip = load(name)
+    reference = clip.rep_keypoints(1)
+    attempt = {"own rep": reference, "own rep after lead-in": clip.rep_keypoints(1, lead_in=LEAD_IN),
+               "next rep after lead-in": clip.rep_keypoints(2, lead_in=LEAD_IN),
+               "whole clip": clip.keypoints.copy()}[case]
+    result = feedback(reference, attempt)
+    assert len(result["frames"]) == len(attempt) and list(result["joints"]) == list(JOINTS)
+    assert set(result["flagged"]) <= set(JOINTS)
+    if case == "own rep":  # the reference rep itself, frame for frame: nothing is wrong
+        assert result["flagged"] == []
+    print(f"\n{name}, {case}: {len(result['flagged'])} joints flagged {result['flagged']}; "
+          f"reps: {json.dumps(result.get('reps'))}")
