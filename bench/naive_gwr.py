@@ -47,8 +47,8 @@ class NaiveGWR:
 
     def global_context(self, prev: int | None, dim: int) -> list[np.ndarray]:
         K, beta = self.params.n_contexts, self.params.beta
-        if prev is None:
-            return [np.zeros(dim) for _ in range(K)]
+        if prev is None:  # the start of a sequence: the sample is its own context
+            return [self._x.copy() for _ in range(K)]
         out = []
         for k in range(K):
             lower = self.weights[prev] if k == 0 else self.contexts[prev][k - 1]
@@ -101,6 +101,7 @@ class NaiveGWR:
     # ------------------------------------------------------------------------ training
     def step(self, x: np.ndarray, prev: int | None) -> int:
         p = self.params
+        self._x = x
         context = self.global_context(prev, len(x))
         b, s, d_b = self.find_bmus(x, context)
         self.connect(b, s)

@@ -4,7 +4,7 @@ The paper expects the method to work within 5° of rotation and 5 cm of translat
 standing a few pixels off the reference would otherwise turn every joint red at ``d_t,pose`` = 5 px,
 so before measuring, the observed pose is aligned to the expected one by a small rigid motion:
 
-- the translation comes from the feet (ankles, heels, toes), which do not move in a squat, so a
+- the translation comes from the feet (ankles, heels, toes; a misplaced one down-weighted), which do not move in a squat, so a
   real error of the upper body (arms not raised, knees not bent) is never absorbed by it;
 - the in-image rotation about the feet is the least-squares angle of the lower body (hips, knees,
   feet: symmetric in a frontal squat), clamped to ``max_roll_deg``, so a camera roll of a few
@@ -15,8 +15,6 @@ so before measuring, the observed pose is aligned to the expected one by a small
 Everything is vectorised over a batch of frames (the service scores many robots at once).
 """
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +33,7 @@ def present_mask(poses: np.ndarray) -> np.ndarray:
 _FOOT_MASK = np.zeros(N_JOINTS)
 _FOOT_MASK[list(FEET)] = 1.0
 _LOWER = np.array(LOWER_BODY)
+ANCHOR_SCALE_PX = 3.0  # residual at which a foot counts half in the translation
 
 
 def _anchor_weights(m: np.ndarray) -> np.ndarray:
@@ -55,11 +54,24 @@ def _translation_and_centre(observed: np.ndarray, m: np.ndarray, expected: np.nd
     w = _anchor_weights(m)
     centre = np.einsum("nj,njc->nc", w, expected)
     t = np.einsum("nj,njc->nc", w, observed) - centre
+    # One reweighting step (Cauchy weights): a foot the estimator misplaces (a hand hanging by the
+    # ankle in a squat moves MediaPipe's ankle by 20 px) must not shift the whole body.
+    resid = observed - expected - t[:, None]
+    w = w / (1.0 + np.einsum("njc,njc->nj", resid, resid) / ANCHOR_SCALE_PX ** 2)
+    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
+    centre = np.einsum("nj,njc->nc", w, expected)
+    t = np.einsum("nj,njc->nc", w, observed) - centre
     norm = np.sqrt(np.einsum("nc,nc->n", t, t))
     over = norm > max_shift_px
     if over.any():
         t[over] *= (max_shift_px / norm[over])[:, None]
     return t, centre
+
+
+def feet_translation(observed: np.ndarray, present: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """How far (n, 2) px the feet of poses (n, 25, 2) moved from ``expected`` (n, 25, 2), robustly."""
+    t, _ = _translation_and_centre(observed, present.astype(np.float64), expected, np.inf)
+    return t
 
 
 def estimate_roll(observed: np.ndarray, present: np.ndarray, expected: np.ndarray,
@@ -146,45 +158,54 @@ def mean_error(errors: np.ndarray) -> np.ndarray:
         return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-@dataclass
-class JointSummary:
-    mean_error_px: float | None
-    red_fraction: float
-    flagged: bool
-
-
-@dataclass
-class SequenceScore:
-    """The verdict on a whole attempt, frame by frame and joint by joint."""
-
-    errors: np.ndarray  # (n_frames, 25) px, NaN where missing
-    red: np.ndarray  # (n_frames, 25) bool
-    steps: np.ndarray  # (n_frames,) trajectory step each frame was compared with
-    expected: np.ndarray  # (n_frames, 25, 2) px
-    selected_user: str | None
-    first_frame_d_pose_px: float
-    flag_fraction: float = 0.1
-    joints: dict[str, JointSummary] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        valid = ~np.isnan(self.errors)
-        n_valid = valid.sum(axis=0)
-        red_frac = self.red.sum(axis=0) / max(len(self.red), 1)
-        for j, name in enumerate(JOINTS):
-            mean = float(np.nanmean(self.errors[:, j])) if n_valid[j] else None
-            self.joints[name] = JointSummary(mean, float(red_frac[j]), bool(red_frac[j] >= self.flag_fraction))
-
-    @property
-    def flagged(self) -> list[str]:
-        return [name for name, s in self.joints.items() if s.flagged]
-
-
-def red_joints(errors: np.ndarray, params: GWRParams) -> np.ndarray:
-    """A joint is red when its error exceeds ``d_t,pose`` (missing joints are not red)."""
+def red_joints(errors: np.ndarray, params: GWRParams, thresholds: np.ndarray | None = None) -> np.ndarray:
+    """A joint is red when its error exceeds ``d_t,pose`` (or its own ``thresholds`` (25,));
+    missing joints are not red."""
+    limit = params.d_pose_px if thresholds is None else thresholds
     with np.errstate(invalid="ignore"):
-        return np.nan_to_num(errors, nan=0.0) > params.d_pose_px
+        return np.nan_to_num(errors, nan=0.0) > limit
 
 
-def frame_steps(n_frames: int, n_steps: int) -> np.ndarray:
-    """Frame-locked replay: frame i is compared with trajectory step i, held at the last step."""
-    return np.minimum(np.arange(n_frames), n_steps - 1)
+def joint_thresholds(params: GWRParams, noise_px: np.ndarray | None) -> np.ndarray:
+    """Per-joint red threshold (25,): ``d_t,pose`` + ``noise_k`` × the joint's wobble.
+
+    The wobble (:func:`gwr.filters.noise_floor`, measured on the person's standing frames after
+    filtering) is what the estimator adds to every frame of that joint; a joint whose error is
+    within a few times its own wobble of ``d_t,pose`` cannot be told wrong from noisy. The wobble
+    counts up to ``max_noise_px``, so a joint the estimator loses track of is still judged.
+    """
+    noise = np.zeros(N_JOINTS) if noise_px is None else np.nan_to_num(np.asarray(noise_px, float), nan=0.0)
+    return params.d_pose_px + params.noise_k * np.clip(noise, 0.0, params.max_noise_px)
+
+
+def body_height(pose: np.ndarray) -> float:
+    """Height in pixels of the bounding box of a pose's present joints (25, 2|3)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    ys = pose[pose[:, 2] > 0, 1] if pose.shape[-1] == 3 else pose[:, 1]
+    return float(ys.max() - ys.min()) if ys.size >= 2 else 0.0
+
+
+def body_scale(standing: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
+    """The person's standing height over the trajectory's, within ``1 ± max_scale_change``."""
+    ours, theirs = body_height(standing), body_height(expected_first)
+    if ours <= 0 or theirs <= 0:
+        return 1.0
+    limit = params.max_scale_change
+    return float(np.clip(ours / theirs, 1.0 - limit, 1.0 + limit))
+
+
+def rescale(observed: np.ndarray, scale: float) -> np.ndarray:
+    """Poses (..., 25, 2|3) scaled by ``1 / scale`` about their feet: the trajectory's pixels.
+
+    A person standing 10 % closer than the trajectory's body is 10 % larger in the image; every
+    error would grow with their distance from the feet. Confidences are kept.
+    """
+    observed = np.asarray(observed, dtype=np.float64)
+    if scale == 1.0:
+        return observed
+    out = observed.copy()
+    present = present_mask(observed)
+    w = _anchor_weights(present.reshape(-1, N_JOINTS).astype(np.float64)).reshape(present.shape)
+    centre = np.einsum("...j,...jc->...c", w, observed[..., :2])[..., None, :]
+    out[..., :2] = centre + (observed[..., :2] - centre) / scale
+    return out

@@ -148,15 +148,19 @@ class GrowingNetwork:
         return int(self.alive_.sum())
 
     # ----------------------------------------------------------------- one step
-    def global_context(self, prev_bmu: int | None) -> np.ndarray:
+    def global_context(self, prev_bmu: int | None, x: np.ndarray | None = None) -> np.ndarray:
         """``C_k(t) = β·c_{b,k} + (1−β)·c_{b,k−1}`` of the previous BMU, ``c_{b,0} = w_b``.
 
-        Algorithm 1's "update global context" line (DESIGN.md resolution 3), computed before the
-        BMU search; empty (zeros) at the start of a sequence (Algorithm 1 line 3).
+        Algorithm 1's "update global context" line (docs/design.md, resolution 3), computed before
+        the BMU search. At the start of a sequence (``prev_bmu`` None) there is no previous
+        activation: the sample ``x`` is its own context, as if the sequence started at rest. The
+        zeros of an "empty" context would favour the nodes whose contexts have the smallest norm,
+        and the first frame's BMU, a trajectory's step 0, would be an arbitrary node.
         """
         block = self._nodes
         if prev_bmu is None:
-            return np.zeros((block.shape[1] - 1, block.shape[2]))
+            k, dim = block.shape[1] - 1, block.shape[2]
+            return np.zeros((k, dim)) if x is None else np.broadcast_to(np.asarray(x, np.float64), (k, dim)).copy()
         node = block[prev_bmu]  # rows: w_b = c_{b,0}, c_{b,1}, ..., c_{b,K}
         beta = self.params_.beta
         return beta * node[1:] + (1.0 - beta) * node[:-1]
@@ -194,7 +198,7 @@ class GrowingNetwork:
         p = self.params_
         target = self._target
         target[0] = x
-        target[1:] = self.global_context(prev_bmu)
+        target[1:] = self.global_context(prev_bmu, x)
         d = self._distances_to(target)
         b, s = self._best_two(d)
         if not learn:

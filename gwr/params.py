@@ -14,6 +14,14 @@ class GWRParams:
     ``epsilon_n`` is the table's ε_i (neighbours); ``max_nodes`` is μ_size; ``alpha0`` weights the
     pose term of Eq. (distance) and the remaining ``1 - alpha0`` is shared over the K contexts with
     weights ∝ e^{-k}; the two feedback thresholds are in pixels of the ``width`` × ``height`` frame.
+
+    Feedback on real people (not in the paper's table): a rep whose tempo (the expert's duration
+    over the rep's) exceeds ``too_fast_tempo`` is too fast; a joint is red above ``d_pose_px`` plus
+    ``noise_k`` times its wobble measured on the person's standing frames (at most
+    ``max_noise_px`` of wobble counts); a frame is compared with the trajectory within
+    ``timing_tolerance_steps`` of its tracked phase; the person's body height may differ from the
+    followed trajectory's by ``max_scale_change`` (a fraction) before the difference is left to
+    the positioning check.
     """
 
     alpha0: float = 0.5
@@ -35,6 +43,11 @@ class GWRParams:
     height: int = 320
     max_shift_px: float = 20.0
     max_roll_deg: float = 5.0
+    too_fast_tempo: float = 1.5
+    noise_k: float = 3.0
+    max_noise_px: float = 3.0
+    timing_tolerance_steps: float = 1.0
+    max_scale_change: float = 0.3
 
     # name -> (low, high, low_open, high_open); checked at fit time.
     _RANGES = {
@@ -57,6 +70,11 @@ class GWRParams:
         "height": (1, 100_000, False, False),
         "max_shift_px": (0.0, math.inf, False, True),
         "max_roll_deg": (0.0, 45.0, False, False),
+        "too_fast_tempo": (1.0, math.inf, True, True),
+        "noise_k": (0.0, 100.0, False, False),
+        "max_noise_px": (0.0, math.inf, False, True),
+        "timing_tolerance_steps": (0.0, 10.0, False, False),
+        "max_scale_change": (0.0, 1.0, False, True),
     }
 
     def validate(self) -> "GWRParams":

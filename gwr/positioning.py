@@ -78,6 +78,11 @@ def usable(keypoints: np.ndarray) -> bool:
     return int(confident(keypoints).sum()) >= MIN_USABLE_JOINTS
 
 
+def usable_mask(poses: np.ndarray) -> np.ndarray:
+    """:func:`usable` for each pose of (n, 25, 3): shape (n,)."""
+    return (np.asarray(poses)[..., 2] >= MIN_CONFIDENCE).sum(axis=-1) >= MIN_USABLE_JOINTS
+
+
 def metres_per_px(keypoints: np.ndarray) -> float | None:
     """Scale of a standing body (25, 3): ``NOMINAL_HEIGHT_M`` over its height in pixels; None if unknown."""
     ys = np.asarray(keypoints, dtype=np.float64)[confident(keypoints), 1]

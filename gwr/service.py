@@ -3,39 +3,39 @@
 Transport-agnostic: it is given a bus object with ``publish(key, dict)``, ``subscribe(key_expr,
 callback(key, dict))``, ``declare_queryable(key_expr, handler(key, dict) -> dict)`` and
 ``declare_token(key)`` (``adapters.bus`` provides Zenoh and in-memory ones); it never imports a
-transport. Per robot id it keeps its own state; the wire contract is DESIGN.md's.
+transport. Per robot id it keeps its own state; the wire contract is docs/wire-contract.md.
 
-Per robot, in one of three modes:
+Per robot, in one of three modes (the per-robot state and its steps: :mod:`gwr.live`):
 
 - ``idle``: no feedback; a ``positioning`` event (:mod:`gwr.positioning`) every
   ``POSITIONING_PERIOD_S`` from the latest pose;
-- ``exercise`` (after ``start``): the first frame on which the person stands still selects what
-  to follow (Algorithm 2 lines 1-2 with the *user* semantics: the requesting user's own subnodes
-  when they are enrolled, else the smallest first-frame ``d_pose`` over the parent and every
-  user's subnodes) and is the person's own standing pose for the rep tracker; every pose then
-  gets one ``feedback`` message, and reps are tracked (:mod:`gwr.tempo`) with a ``rep_done``
-  event per rep;
-- ``enroll``: the user's next full rep is recorded, time-aligned to the trajectory (its leaving
-  and regaining of standing mapped to the reference's, linear in between), and learnt through
-  Algorithm 2 (``learn_user`` with the ``any_joint`` trigger, not forced: a body that already
-  fits gets no subnodes); the profile is saved and ``enrollment_done`` emitted; back to idle.
+- ``exercise`` (after ``start``): once the person stands still in a standing pose, Algorithm 2
+  lines 1-2 select what to follow (the requesting user's own subnodes when they are enrolled,
+  else the smallest first-frame ``d_pose`` over the parent and every user's subnodes, the body
+  scaled to each); the median of those still frames is the person's own standing pose for the
+  phase tracker (:mod:`gwr.phase`). Every pose then gets one ``feedback`` message, compared
+  with the trajectory at its own phase, and a ``rep_done`` event closes each rep with its
+  verdict (:mod:`gwr.verdict`);
+- ``enroll``: from the still frames on, the poses are recorded until the tracker sees a full
+  rep; the recording is learnt through Algorithm 2 (``learn_user``, forced: the user asked to be
+  enrolled, and their baseline is read off its best rep aligned to the parent trajectory,
+  :mod:`gwr.enrolment`); the profile is saved and ``enrollment_done`` emitted; back to idle.
 
-"Stands still" (:class:`gwr.tempo.StillnessGate`): ``still_frames`` + 1 consecutive usable frames
-(default 6, 0.2 s at 30 fps) whose mean joint speed, a least-squares slope so that keypoint jitter
-does not count as motion, is below ``still_px_per_frame`` (default 1.5 px/frame; walking in at
-3 m is about 4). Selecting on the first usable frame instead takes a person still walking into
-place as their standing pose: their rep then never "returns to standing" and an enrolment never
-ends. Until the selection, a pose of ``exercise`` gets feedback against the first step of what
-it would select (no rep is tracked) and a pose of ``enroll`` is not recorded.
+"Stands still" (:class:`gwr.stillness.StillnessGate`): ``still_frames`` + 1 consecutive usable
+frames (default 6, 0.2 s at 30 fps) whose mean joint speed, a least-squares slope over the pose
+stamps so that keypoint jitter and a camera's frame rate do not count as motion, is below
+``still_px_per_frame`` per 1/30 s (default 1.5; walking in at 3 m is about 4). Until the
+selection, a pose of ``exercise`` gets feedback against the first step of what it would select
+(no rep is tracked) and a pose of ``enroll`` is not recorded.
 
 Events (``<prefix>/<robot>/events``, ``{"event": name, ...}``):
 
 - ``selected`` when the selection is made: ``user`` (the requester, null for anonymous),
   ``followed`` (whose subnodes are followed, null: the parent trajectory), ``exercise``,
   ``mode``, ``seq`` (of the selection frame), ``first_frame_d_pose_px`` (mean joint error of the
-  choice on that frame), ``max_joint_px`` and ``learning_needed`` (Algorithm 2's trigger,
-  ``d_pose > d_t,learning`` or, ``any_joint``, a joint above ``d_t,pose``: an enrolled user
-  whose body changed should ``enroll`` again);
+  choice on that frame), ``max_joint_px``, ``learning_needed`` (Algorithm 2's trigger,
+  :func:`gwr.subnode.learning_needed`: an enrolled user whose body changed should ``enroll``
+  again), ``learning_rule`` (the rule that decided, in words) and ``scale``;
 - ``rep_done`` per rep (``exercise``), ``enrollment_done`` (``enroll``), ``positioning``
   (``idle``), ``person_lost``.
 
@@ -44,9 +44,9 @@ Every mode: ``person_lost`` once, after ``LOST_AFTER_S`` without a usable pose (
 frame selects again. Time comes from ``tick(now)``, called by a timer in ``coach serve`` and by
 hand in tests; arrival times from the injectable ``clock``.
 
-Fleet scale: pose callbacks only enqueue; a worker takes everything pending at once and scores
-it in two batched distance computations across all robots (standing distance for the rep
-tracker, then the expected step of each frame), keeping every robot's order. Controls travel
+Fleet scale: pose callbacks only enqueue; a worker takes everything pending at once, tracks each
+robot's poses in order, and scores them all in one batched distance computation (each frame at
+its phase and within the timing tolerance), keeping every robot's order. Controls travel
 through the same queue, so a ``start`` affects exactly the poses sent after it. Without a worker
 (``threaded=False``) every message is handled in the caller's thread.
 """
@@ -68,7 +68,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gwr.body25 import JOINTS, N_JOINTS
-from gwr.feedback import joint_errors, mean_error, red_joints, sequence_roll
+from gwr.feedback import joint_errors, red_joints, rescale
+from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
 from gwr.messages import (
     DEFAULT_PREFIX,
     MAX_DIMENSION,
@@ -80,19 +81,13 @@ from gwr.messages import (
     finite_number,
     key,
 )
+from gwr.phase import PhaseReference, PhaseUpdate, interpolate
 from gwr.positioning import check_positioning, usable
 from gwr.profiles import Profiles
-from gwr.subnode import Selection, SubnodeGWR, check_user_id
-from gwr.tempo import (
-    STILL_FRAMES,
-    STILL_PX_PER_FRAME,
-    ReferenceRep,
-    RepTracker,
-    StillnessGate,
-    align_baseline,
-    body_height,
-    rep_summary,
-)
+from gwr.scoring import candidate_phases, unlike_standing
+from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, StillnessGate
+from gwr.subnode import SubnodeGWR, check_user_id, learning_needed
+from gwr.verdict import rep_summary
 
 if TYPE_CHECKING:
     from typing import Self
@@ -102,49 +97,7 @@ logger = logging.getLogger(__name__)
 LOST_AFTER_S = 1.0
 POSITIONING_PERIOD_S = 0.4  # 2.5 Hz, above the contract's 2 Hz with a timer's slack
 CONTROL_TIMEOUT_S = 5.0
-ENROLL_BUFFER_FRAMES = 3000  # 100 s at 30 fps: the longest rep an enrolment can record
 Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
-
-
-@dataclass
-class RobotState:
-    """Everything the service knows about one robot."""
-
-    robot: str
-    mode: str = "idle"  # idle | exercise | enroll
-    user: str = ""
-    exercise: str = "squat"
-    selection: Selection | None = None
-    standing: np.ndarray | None = None  # (25, 3) the person's own standing pose (selection frame)
-    roll: float = 0.0  # camera roll measured on the selection frame, held (gwr.feedback.sequence_roll)
-    tracker: RepTracker | None = None
-    rep_errors: list[np.ndarray] = field(default_factory=list)
-    recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
-    rep_stamps: list[float] = field(default_factory=list)
-    enroll_frames: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
-    enroll_stamps: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
-    enroll_start: int = -1  # index in enroll_frames of the frame a rep started at
-    last_pose: tuple[np.ndarray, int, int, float] | None = None  # keypoints, width, height, arrival
-    last_seen: float | None = None  # arrival of the last usable pose
-    lost: bool = False
-    last_positioning: float = -np.inf
-    still: StillnessGate = field(default_factory=StillnessGate)  # waits for a still frame to select on
-    stats: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
-        ("poses_in", "feedback_out", "dropped", "events_out", "reps", "controls", "control_errors"), 0))
-
-    @property
-    def reps(self) -> int:
-        return self.tracker.reps if self.tracker is not None else 0
-
-    def reset(self, mode: str, user: str, exercise: str) -> None:
-        self.mode, self.user, self.exercise = mode, user, exercise
-        self.selection = self.tracker = self.standing = None
-        self.rep_errors, self.rep_stamps = [], []
-        self.enroll_frames.clear()
-        self.enroll_stamps.clear()
-        self.enroll_start = -1
-        self.still.reset()
-        self.recent_red.clear()
 
 
 _NUMBER_TYPES = {int, float}
@@ -182,14 +135,17 @@ class _Frame:
 
     state: RobotState
     pose: Pose
-    keypoints: np.ndarray  # (25, 3) in the model's frame
+    keypoints: np.ndarray  # (25, 3) filtered, in the model's frame
+    raw: np.ndarray | None = None  # (25, 3) as received, in the model's frame (an enrolment records these)
     mode: str = "idle"  # the robot's mode when the pose arrived
     expected: np.ndarray | None = None  # trajectory followed (T, 25, 2); None: idle
-    tracker: RepTracker | None = None  # None: nothing selected yet
-    standing: np.ndarray | None = None
+    phase: float = 0.0  # where along it this pose is
     roll: float = 0.0
+    scale: float = 1.0
+    thresholds: np.ndarray | None = None
     user: str | None = None  # whose subnodes are followed (None: the parent's)
-    update: Any = None
+    update: PhaseUpdate | None = None  # None: nothing selected yet
+    reps: int = 0  # the robot's reps when this pose was tracked
 
 
 class FeedbackService:
@@ -209,10 +165,10 @@ class FeedbackService:
         Score in a worker thread (batched); False handles each message in the caller's thread.
     scorer : callable, default=gwr.feedback.joint_errors
         The batched distance computation (the torch backend plugs in here).
-    still_frames : int, default=gwr.tempo.STILL_FRAMES
+    still_frames : int, default=gwr.stillness.STILL_FRAMES
         Frame-to-frame steps the person must stand still over before the selection (0: select on
         the first usable frame).
-    still_px_per_frame : float, default=gwr.tempo.STILL_PX_PER_FRAME
+    still_px_per_frame : float, default=gwr.stillness.STILL_PX_PER_FRAME
         Mean joint speed below which the person stands still.
     red_window : int, default=3
         ``joint_red`` in feedback is the majority of the raw verdicts of the last ``red_window``
@@ -242,6 +198,7 @@ class FeedbackService:
         StillnessGate(still_frames, still_px_per_frame)  # checks them once, with a clear message
         self.robots: dict[str, RobotState] = {
             r: RobotState(r, still=StillnessGate(still_frames, still_px_per_frame)) for r in robots}
+        self._trajectories: dict[tuple[str, str | None], Followed] = {}
         self._keys = {r: {k: key(r, k, prefix) for k in ("pose", "feedback", "events", "control", "service")}
                       for r in robots}
         self.profiles = Profiles(model, self.data_dir)
@@ -404,100 +361,86 @@ class FeedbackService:
         is_usable = usable(kp)
         if is_usable:
             st.last_seen, st.lost = arrival, False
-        frame = _Frame(st, pose, kp, st.mode)
-        if st.mode != "idle":
-            if st.selection is None and st.still.update(kp if is_usable else None):
-                self._select(st, kp, pose.seq)
-            if st.selection is None:  # not still yet: what it would follow now, no rep tracked
-                frame.expected = (self.model.select(kp[None], st.exercise, st.user or None).expected
-                                  if is_usable else self.model.reference_poses(st.exercise))
-            else:  # a snapshot: a later pose of the same batch may see another selection
-                frame.expected, frame.user = st.selection.expected, st.selection.user
-                frame.tracker, frame.standing, frame.roll = st.tracker, st.standing, st.roll
+        if st.mode == "idle":
+            return _Frame(st, pose, kp)
+        if is_usable:
+            st.recent_raw.append((kp, pose.stamp))
+        filtered = st.filter.update(kp, pose.stamp) if is_usable else kp
+        still = st.still.update(filtered if is_usable else None, pose.stamp)
+        if st.tracker is None and still:
+            self._select(st, pose.seq)
+        frame = _Frame(st, pose, filtered, raw=kp, mode=st.mode, reps=st.reps)
+        if st.tracker is None:  # not standing still yet: what it would follow now, no rep tracked
+            chosen = self.model.select(filtered[None], st.exercise, st.user or None) if is_usable else None
+            frame.expected = chosen.expected if chosen is not None else self.model.reference_poses(st.exercise)
+            return frame
+        # a snapshot: a later pose of the same batch may see another selection
+        frame.expected, frame.user = st.followed.expected, st.selection.user
+        frame.roll, frame.scale, frame.thresholds = st.roll, st.scale, st.thresholds
+        if is_usable:
+            frame.update = st.track(st.tracker, filtered, pose.stamp, still, self.params)
+            frame.phase = frame.update.phase
+        else:
+            frame.phase = st.tracker.phase
+        frame.reps = st.reps
         return frame
 
-    def _select(self, st: RobotState, kp: np.ndarray, seq: int) -> None:
-        """Algorithm 2 lines 1-2 on the frame the person stands still; the rep tracker follows it."""
+    def _followed(self, exercise: str, user: str | None, expected: np.ndarray) -> Followed:
+        """The prepared trajectory of ``(exercise, user)``, shared by robots; rebuilt when it changed."""
+        cached = self._trajectories.get((exercise, user))
+        if cached is None or cached.expected.shape != expected.shape or not np.array_equal(cached.expected, expected):
+            cached = Followed(expected, PhaseReference(expected, fps=self.model.exercise_fps(exercise)))
+            self._trajectories[(exercise, user)] = cached
+        return cached
+
+    def _select(self, st: RobotState, seq: int) -> None:
+        """Algorithm 2 lines 1-2 once the person stands still; the phase tracker follows the choice."""
+        window = st.still.window
+        parent_first = self.model.reference_poses(st.exercise)[0]
+        far = float(unlike_standing(window[-1:], parent_first, self.params)[0])
+        if far > STANDING_PLAUSIBLE_PX:  # still, but not standing (the bottom of a squat)
+            logger.debug("%s: still %.1f px from standing: not a standing pose", st.robot, far)
+            return
         st.still.reset()  # after a person_lost, they must stand still again
-        chosen = self.model.select(kp[None], st.exercise, st.user or None)
-        reps = st.reps
-        reference = ReferenceRep.of(chosen.expected, self.params)
-        st.selection, st.standing = chosen, kp.copy()
-        st.roll = sequence_roll(kp, chosen.expected[0], self.params)
-        st.tracker = RepTracker(reference, body_height(kp) / max(reference.height_px, 1.0))
-        st.tracker.reps = reps
-        logger.info("%s: following %s for %s (first-frame d_pose %.1f px)", st.robot,
-                    chosen.user or "the parent trajectory", st.exercise, chosen.d_pose_px)
-        p = self.params
-        needed = chosen.d_pose_px > p.d_learning_px or (
-            self.model.learning_trigger == "any_joint" and chosen.max_joint_px > p.d_pose_px)
+        chosen = self.model.select(window, st.exercise, st.user or None)
+        st.begin(chosen, self._followed(st.exercise, chosen.user, chosen.expected), window, self.params)
+        needed, reason = learning_needed(chosen, self.params, self.model.learning_trigger)
+        logger.info("%s: following %s for %s (%s)", st.robot, chosen.user or "the parent trajectory",
+                    st.exercise, reason)
         self._emit(st, "selected", {
             "user": st.user or None, "followed": chosen.user, "exercise": st.exercise, "mode": st.mode,
             "seq": seq, "first_frame_d_pose_px": round(chosen.d_pose_px, 3),
             "max_joint_px": round(chosen.max_joint_px, 3) if math.isfinite(chosen.max_joint_px) else None,
-            "learning_needed": bool(needed)})
+            "learning_needed": bool(needed), "learning_rule": reason, "scale": round(st.scale, 4)})
 
     def _score(self, items: list[tuple]) -> None:
-        """Score a run of poses across robots: two batched distance computations, order kept."""
+        """Score a run of poses across robots in one batched distance computation, order kept."""
         if not items:
             return
         frames = [f for f in (self._parse(r, p, t) for _, r, p, t in items) if f is not None]
         active = [f for f in frames if f.expected is not None]
         if not active:
             return
-        obs = np.stack([f.keypoints for f in active])
-        # One batched call: each tracked frame against its own standing pose and the steps it
-        # will most likely be compared with; a second call only for steps not foreseen.
-        pairs: list[tuple[int, int]] = []  # (frame, step); step -1 is the standing pose
-        for i, f in enumerate(active):
-            if f.tracker is not None:
-                pairs.append((i, -1))
-                pairs.extend((i, s) for s in sorted(f.tracker.predicted_steps()))
-            else:
-                pairs.append((i, 0))
-        rows, table, means = self._rows(active, obs, pairs)
-        for i, f in enumerate(active):
-            if f.tracker is not None:
-                f.update = f.tracker.update(float(means[rows[(i, -1)]]), f.pose.stamp)
-        missing = [(i, s) for i, f in enumerate(active) if f.update is not None
-                   for s in f.update.steps if (i, s) not in rows]
-        if missing:
-            more, extra, extra_means = self._rows(active, obs, missing)
-            rows.update({p: r + len(table) for p, r in more.items()})
-            table, means = np.concatenate((table, extra)), np.concatenate((means, extra_means))
-        means = np.nan_to_num(means, nan=np.inf)
-        chosen, steps = [], []
-        for i, f in enumerate(active):
-            cand = f.update.steps if f.update is not None else (0,)
-            if len(cand) == 1:
-                best = cand[0]
-            else:
-                best = min(cand, key=lambda s, i=i: means[rows[(i, s)]])
-            chosen.append(rows[(i, best)])
-            steps.append(best)
-        errors = table[chosen]
-        red = red_joints(errors, self.params)
-        for f, e, r, step in zip(active, errors, red, steps):
+        tol = self.params.timing_tolerance_steps
+        phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
+        k, n = phases.shape
+        obs = np.stack([rescale(f.keypoints, f.scale) for f in active])
+        expected = np.stack([interpolate(f.expected, phases[:, i]) for i, f in enumerate(active)], axis=1)
+        roll = np.tile(np.array([f.roll for f in active]), k)
+        errors = self.scorer(np.tile(obs, (k, 1, 1)), expected.reshape((-1,) + expected.shape[2:]), self.params,
+                             roll=roll)
+        errors = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+        for f, e in zip(active, errors):
             if f.mode != f.state.mode:
                 continue  # the enrolment ended earlier in this batch
+            red = red_joints(e, self.params, f.thresholds)
             if f.mode == "exercise":
-                self._feedback(f, e, r, step)
+                self._feedback(f, e, red)
             else:
                 self._enroll_frame(f)
 
-    def _rows(self, active: list[_Frame], obs: np.ndarray, pairs: list[tuple[int, int]]
-              ) -> tuple[dict[tuple[int, int], int], np.ndarray, np.ndarray]:
-        """Frame i against step s (-1: its standing pose) for each pair, in one batched call:
-        the row of each pair, the errors (n_pairs, 25) and their means (n_pairs,)."""
-        idx = np.fromiter((i for i, _ in pairs), dtype=np.intp, count=len(pairs))
-        expected = np.stack([active[i].standing[:, :2] if s < 0 else active[i].expected[s] for i, s in pairs])
-        # the person's own standing pose needs no roll; the trajectory the roll held since selection
-        roll = np.fromiter((0.0 if s < 0 else active[i].roll for i, s in pairs), dtype=np.float64, count=len(pairs))
-        errors = self.scorer(obs[idx], expected, self.params, roll=roll)
-        return {p: r for r, p in enumerate(pairs)}, errors, mean_error(errors)
-
     def _debounced(self, st: RobotState, red: np.ndarray) -> np.ndarray:
-        """Red on the tablet: over ``d_t,pose`` in most of the last ``red_window`` frames.
+        """Red on the tablet: over the joint's threshold in most of the last ``red_window`` frames.
 
         One frame of keypoint jitter past the threshold would otherwise make joints flicker red;
         the majority vote costs one frame (33 ms at 30 fps) before a real error shows. The rep
@@ -514,67 +457,66 @@ class FeedbackService:
         votes = np.add.reduce(recent)  # counts (a sum of two bool arrays would be their "or")
         return votes >= min(len(recent), self.red_window // 2 + 1)
 
-    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray, step: int) -> None:
+    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray) -> None:
         st, u = f.state, f.update
-        red = self._debounced(st, red)
+        shown = self._debounced(st, red)
         n_steps = len(f.expected)
         present = ~np.isnan(errors)
         d = float(errors[present].mean()) if present.any() else 0.0
         rounded = np.round(errors, 3).tolist()
+        tempo = u.tempo if u is not None else 0.0
         message = {
-            "seq": f.pose.seq, "frame": u.frame if u is not None else 0,
+            "seq": f.pose.seq, "frame": st.rep_frame if u is not None and u.in_rep else 0,
             "joint_error_px": (rounded if present.all() else
                                [None if math.isnan(e) else e for e in rounded]),
-            "joint_red": red.tolist(), "flagged": [JOINTS[j] for j in np.flatnonzero(red)],
-            "d_pose_px": round(d, 3), "rep": u.reps if u is not None else st.reps,
-            "phase": round(step / max(n_steps - 1, 1), 4),
-            "tempo": round(u.tempo, 4) if u is not None else 0.0,
+            "joint_red": shown.tolist(), "flagged": [JOINTS[j] for j in np.flatnonzero(shown)],
+            "d_pose_px": round(d, 3), "rep": f.reps,
+            "phase": round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
+            "tempo": round(tempo, 4),
         }
         self.bus.publish(self._keys[st.robot]["feedback"], message)
         st.stats["feedback_out"] += 1
         if u is None:
             return
-        if u.in_rep or u.finished:
-            if u.started:
-                st.rep_errors, st.rep_stamps = [], []
-            st.rep_errors.append(errors)
-            st.rep_stamps.append(f.pose.stamp)
-        if u.finished:
-            st.stats["reps"] = u.reps
-            summary = rep_summary(np.array(st.rep_errors), self.params, u.tempo)
+        st.rep_so_far(errors, red, f.pose.stamp, u)
+        if u.finished and u.rep is not None:
+            st.stats["reps"] = f.reps
+            summary = rep_summary(np.array(st.rep_errors), np.array(st.rep_red), self.params, u.rep.tempo)
             stamps = st.rep_stamps
             self._emit(st, "rep_done", {
-                "rep": u.reps, "user": f.user, "exercise": st.exercise,
-                "frames": len(st.rep_errors), "duration_s": round(stamps[-1] - stamps[0], 4),
-                **summary})
-            st.rep_errors, st.rep_stamps = [], []
+                "rep": f.reps, "user": f.user, "exercise": st.exercise,
+                "frames": len(st.rep_errors), "duration_s": round(stamps[-1] - stamps[0], 4), **summary})
+            st.rep_errors, st.rep_red, st.rep_stamps = [], [], []
 
     # ------------------------------------------------------------------ enrolment
     def _enroll_frame(self, f: _Frame) -> None:
         st, u = f.state, f.update
-        if f.tracker is None:
+        if st.tracker is None:
             return  # not standing still yet: walking into place is no part of the baseline
-        st.enroll_frames.append(f.keypoints)
+        if not st.enroll_frames:  # the still frames the standing pose was taken from come first
+            for raw, stamp in list(st.recent_raw)[:-1]:
+                st.enroll_frames.append(raw)
+                st.enroll_stamps.append(stamp)
+        st.enroll_frames.append(f.raw)
         st.enroll_stamps.append(f.pose.stamp)
-        if u is None:
+        if u is None or not u.finished:
             return
-        if u.started:
-            st.enroll_start = len(st.enroll_frames) - 1
-        if not u.finished:
+        if len(st.enroll_frames) >= ENROLL_BUFFER_FRAMES:
+            logger.warning("%s: enrolment recording too long; waiting for the next rep", st.robot)
+            st.forget_person()
             return
-        if st.enroll_start < 0 or len(st.enroll_frames) >= ENROLL_BUFFER_FRAMES:
-            logger.warning("%s: enrolment rep too long to record; waiting for the next one", st.robot)
-            st.enroll_start = -1
+        frames, stamps = np.array(st.enroll_frames), np.array(st.enroll_stamps)
+        try:
+            result = self.model.learn_user(st.user, frames, st.exercise, stamps=stamps, force=True)
+        except ValueError as exc:  # no complete rep in what was recorded: record the next one
+            logger.warning("%s: enrolment of %s not learnt (%s); waiting for the next rep", st.robot, st.user, exc)
+            st.enroll_frames.clear()
+            st.enroll_stamps.clear()
             return
-        frames = np.array(st.enroll_frames)
-        baseline = align_baseline(frames, st.enroll_start, f.standing,
-                                  ReferenceRep.of(self.model.reference_poses(st.exercise), self.params),
-                                  self.params, stamps=np.array(st.enroll_stamps))
-        result = self.model.learn_user(st.user, baseline, st.exercise)
+        self._trajectories.pop((st.exercise, st.user), None)
         self.profiles.record(st.user, {
             "event": "enrolled", "exercise": st.exercise, "triggered": result.triggered,
-            "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3),
-            "frames": int(len(frames) - st.enroll_start)})
+            "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3), "frames": int(len(frames))})
         saved = self.profiles.save(st.user)
         self._emit(st, "enrollment_done", {
             "user": st.user, "exercise": st.exercise, "triggered": result.triggered,
@@ -631,9 +573,7 @@ class FeedbackService:
                     st.lost = True
                     if st.tracker is not None and st.tracker.in_rep:
                         logger.info("%s: rep in progress dropped (person lost)", st.robot)
-                    st.selection, st.rep_errors, st.rep_stamps, st.enroll_start = None, [], [], -1
-                    if st.tracker is not None:
-                        st.tracker.abort()
+                    st.forget_person()
                     self._emit(st, "person_lost", {"seconds": round(now - st.last_seen, 3), "mode": st.mode})
                 if (st.mode == "idle" and st.last_pose is not None
                         and now - st.last_pose[3] < LOST_AFTER_S

@@ -28,7 +28,7 @@ from gwr.episodic import EpisodicGWR
 from gwr.gamma import GammaGWR
 from gwr.network import GrowingNetwork
 from gwr.params import GWRParams
-from gwr.subnode import SubnodeGWR, SubnodeSet, check_user_id
+from gwr.subnode import DEFAULT_FPS, SubnodeGWR, SubnodeSet, check_user_id
 
 MODEL_FORMAT = "pepper-coach/gwr-model"
 PROFILE_FORMAT = "pepper-coach/user-profile"
@@ -174,6 +174,7 @@ def save_model(model: GrowingNetwork, path: str | os.PathLike[str]) -> Path:
         meta["options"] = {"selection": model.selection, "selection_window": model.selection_window,
                            "learning_trigger": model.learning_trigger}
         meta["exercises"] = list(model.trajectories_)
+        meta["fps"] = {n: model.fps_.get(n, DEFAULT_FPS) for n in model.trajectories_}
         meta["history"] = model.history_
         for i, traj in enumerate(model.trajectories_.values()):
             arrays[f"trajectory_{i}"] = traj
@@ -232,6 +233,8 @@ def _build_model(path: Path, meta: dict[str, Any], arrays: dict[str, np.ndarray]
         for n, traj in model.trajectories_.items():
             if traj.size and (traj.min() < 0 or traj.max() >= cap or not model.alive_[traj].all()):
                 raise StoreError(f"{path}: trajectory {n!r} points at nodes that do not exist")
+        fps = meta.get("fps", {})
+        model.fps_ = {n: float(fps.get(n, DEFAULT_FPS)) for n in names}
         model.subnodes_ = {n: {} for n in names}
         for i, entry in enumerate(meta.get("subnodes", [])):
             user, exercise = entry["user"], entry["exercise"]

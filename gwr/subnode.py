@@ -8,22 +8,22 @@ from typing import Any
 
 import numpy as np
 
-from gwr.feedback import (
-    SequenceScore,
-    frame_steps,
-    joint_errors,
-    mean_error,
-    red_joints,
-    sequence_roll,
-)
+from gwr.body25 import JOINTS
+from gwr.enrolment import best_rep, steps_from_rep
+from gwr.feedback import body_scale, joint_errors, mean_error, rescale
+from gwr.filters import smooth_sequence
 from gwr.network import GrowingNetwork, as_poses
-from gwr.poses import fill_missing, resample
+from gwr.params import GWRParams
+from gwr.phase import PhaseReference, align
+from gwr.poses import fill_missing
+from gwr.scoring import SequenceScore, prepare, score_performance
 
 logger = logging.getLogger(__name__)
 
 USER_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 SELECTIONS = ("first_frame", "user", "window")
 TRIGGERS = ("mean", "any_joint")
+DEFAULT_FPS = 30.0
 
 
 def check_user_id(user: str) -> str:
@@ -57,6 +57,25 @@ class Selection:
     d_pose_px: float  # mean joint-wise error of that choice on the selection frames
     expected: np.ndarray  # (n_steps, 25, 2) pixels
     max_joint_px: float = 0.0  # largest joint error of that choice on the first frame
+    worst_joint: str | None = None  # the joint with that error
+
+
+def learning_needed(chosen: Selection, params: GWRParams, trigger: str) -> tuple[bool, str]:
+    """Algorithm 2's trigger on a selection, and the rule that decided, in words.
+
+    ``"mean"`` is the paper's test, mean first-frame ``d_pose`` above ``d_t,learning``;
+    ``"any_joint"`` also learns when a joint of the first frame would be drawn red (above
+    ``d_t,pose``): a body that differs by less than ``d_t,learning`` on average can still differ by
+    more than ``d_t,pose`` at a joint and would then be corrected for its own proportions.
+    """
+    mean, worst = chosen.d_pose_px, chosen.max_joint_px
+    if mean > params.d_learning_px:
+        return True, f"mean first-frame d_pose {mean:.1f} px > d_t,learning {params.d_learning_px:g} px"
+    if trigger == "any_joint" and worst > params.d_pose_px:
+        return True, (f"{chosen.worst_joint} {worst:.1f} px > d_t,pose {params.d_pose_px:g} px on the first "
+                      f"frame (any_joint rule; mean {mean:.1f} px)")
+    rule = f"every joint within d_t,pose {params.d_pose_px:g} px" if trigger == "any_joint" else "mean rule"
+    return False, f"mean first-frame d_pose {mean:.1f} px <= d_t,learning {params.d_learning_px:g} px ({rule})"
 
 
 @dataclass
@@ -108,8 +127,9 @@ class SubnodeGWR(GrowingNetwork):
         self.learning_trigger = learning_trigger
 
     # ------------------------------------------------------------------ training
-    def fit(self, X: Any, exercise: str = "squat") -> "SubnodeGWR":
-        """Learn the expert's performance ``X`` (n_frames, 25, 2|3) of ``exercise`` (Algorithm 1)."""
+    def fit(self, X: Any, exercise: str = "squat", *, fps: float = DEFAULT_FPS) -> "SubnodeGWR":
+        """Learn the expert's performance ``X`` (n_frames, 25, 2|3) of ``exercise`` (Algorithm 1),
+        recorded at ``fps`` frames a second (the trajectory's clock for tempo)."""
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection={self.selection!r} must be one of {', '.join(SELECTIONS)}")
         if self.learning_trigger not in TRIGGERS:
@@ -117,11 +137,13 @@ class SubnodeGWR(GrowingNetwork):
         self.trajectories_: dict[str, np.ndarray] = {}
         self.subnodes_: dict[str, dict[str, SubnodeSet]] = {}
         self.history_: list[dict[str, Any]] = []
-        super().fit(self._prepared(X))
-        self._store_exercise(exercise)
+        self.fps_: dict[str, float] = {}
+        _check_fps(fps)
+        super().fit(self._prepared(X, fps))
+        self._store_exercise(exercise, fps)
         return self
 
-    def add_exercise(self, X: Any, exercise: str) -> "SubnodeGWR":
+    def add_exercise(self, X: Any, exercise: str, *, fps: float = DEFAULT_FPS) -> "SubnodeGWR":
         """Learn a further exercise on the same network without moving the earlier ones.
 
         The nodes of stored trajectories are frozen (no weight updates) and pinned (never pruned),
@@ -130,21 +152,28 @@ class SubnodeGWR(GrowingNetwork):
         self._check_fitted()
         if exercise in self.trajectories_:
             raise ValueError(f"exercise {exercise!r} is already learned")
+        _check_fps(fps)
         self.frozen_ |= self.pinned_
-        F = self.to_features(as_poses(self._prepared(X)))
+        F = self.to_features(as_poses(self._prepared(X, fps)))
         self.last_epoch_bmus_ = np.array(self._train(F, self.params_.n_epochs), dtype=np.int64)
-        self._store_exercise(exercise)
+        self._store_exercise(exercise, fps)
         return self
 
     @staticmethod
-    def _prepared(X: Any) -> np.ndarray:
+    def _prepared(X: Any, fps: float) -> np.ndarray:
+        """The expert's recording as training poses: gaps filled, the estimator's wobble smoothed
+        out (zero phase, :func:`gwr.filters.smooth_sequence`), so the trajectory holds the movement
+        and not the noise of one recording."""
         X = np.asarray(X, dtype=np.float64)
-        return fill_missing(X)[..., :2] if X.ndim == 3 and X.shape[-1] == 3 else X
+        if X.ndim == 3 and X.shape[-1] == 3:
+            return smooth_sequence(fill_missing(X), fps=fps)[..., :2]
+        return X
 
-    def _store_exercise(self, exercise: str) -> None:
+    def _store_exercise(self, exercise: str, fps: float) -> None:
         """Eq. (store_exercise): ``e_i`` = the BMUs of the last epoch; their nodes stay pinned."""
         if not isinstance(exercise, str) or not exercise:
             raise ValueError("exercise must be a non-empty name")
+        self.fps_[exercise] = float(fps)
         traj = self.last_epoch_bmus_.copy()
         self.pinned_[:] = False
         self.trajectories_[exercise] = traj
@@ -169,6 +198,11 @@ class SubnodeGWR(GrowingNetwork):
             raise ValueError(f"unknown exercise {exercise!r} (learned: {', '.join(self.trajectories_)})")
         return self.trajectories_[exercise]
 
+    def exercise_fps(self, exercise: str = "squat") -> float:
+        """The frame rate the exercise's trajectory was recorded at (steps per second)."""
+        self._trajectory(exercise)
+        return float(getattr(self, "fps_", {}).get(exercise, DEFAULT_FPS))
+
     def reference_poses(self, exercise: str = "squat") -> np.ndarray:
         """The parent nodes along the trajectory as poses (n_steps, 25, 2) in pixels."""
         return self.node_poses(self._trajectory(exercise))
@@ -187,13 +221,18 @@ class SubnodeGWR(GrowingNetwork):
         return out
 
     def select(self, poses: Any, exercise: str = "squat", user: str | None = None) -> Selection:
-        """Algorithm 2 lines 1-2: choose parent or subnodes from the first frame(s) of ``poses``.
+        """Algorithm 2 lines 1-2: choose parent or subnodes from the person's standing frame(s).
 
-        ``poses`` is (n, 25, 2|3) in pixels, at least its first frame.
+        ``poses`` is (k, 25, 2|3) in pixels, still standing frames (the first counts for
+        ``"first_frame"``, up to ``selection_window`` for ``"window"``), compared with each
+        candidate's first step after scaling the body to that candidate's height
+        (:func:`gwr.feedback.body_scale`): how far away a person stands says nothing of their shape.
         """
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim == 2:
             poses = poses[None]
+        if poses.shape[-1] == 2:
+            poses = np.concatenate((poses, np.ones(poses.shape[:-1] + (1,))), axis=-1)
         cands = self.candidates(exercise)
         if self.selection == "user" and user is not None:
             mine = [c for c in cands if c[0] == user]
@@ -201,77 +240,71 @@ class SubnodeGWR(GrowingNetwork):
                 cands = mine
         window = 1 if self.selection != "window" else max(1, min(self.selection_window, len(poses)))
         obs = poses[:window]
-        steps = frame_steps(window, len(cands[0][1]))
-        expected = np.stack([c[1][steps] for c in cands])  # (n_cands, window, 25, 2)
-        n_c = len(cands)
-        obs_b = np.broadcast_to(obs, (n_c,) + obs.shape).reshape((-1,) + obs.shape[1:])
-        errors = joint_errors(obs_b, expected.reshape((-1,) + expected.shape[2:]), self.params_)
+        firsts = np.stack([c[1][0] for c in cands])  # (n_cands, 25, 2)
+        n_c, p = len(cands), self.params_
+        scaled = np.stack([rescale(obs, body_scale(obs[0], f, p)) for f in firsts])  # (n_cands, window, 25, 3)
+        expected = np.broadcast_to(firsts[:, None], (n_c, window) + firsts.shape[1:])
+        errors = joint_errors(scaled.reshape((-1,) + obs.shape[1:]), expected.reshape((-1,) + firsts.shape[1:]), p)
         d = np.nanmean(mean_error(errors).reshape(n_c, window), axis=1)
         d = np.where(np.isnan(d), np.inf, d)
         best = int(np.argmin(d))
         first = errors.reshape(n_c, window, -1)[best, 0]
-        worst = float(np.nanmax(first)) if np.any(~np.isnan(first)) else np.inf
+        seen = ~np.isnan(first)
+        worst = int(np.nanargmax(first)) if seen.any() else None
         return Selection(user=cands[best][0], d_pose_px=float(d[best]), expected=cands[best][1],
-                         max_joint_px=worst)
+                         max_joint_px=float(first[worst]) if worst is not None else np.inf,
+                         worst_joint=JOINTS[worst] if worst is not None else None)
 
     # -------------------------------------------------------- continual learning
-    def learn_user(self, user: str, X_baseline: Any, exercise: str = "squat", *,
-                   force: bool = False) -> LearningResult:
+    def learn_user(self, user: str, X_baseline: Any, exercise: str = "squat", *, stamps: Any = None,
+                   fps: float = DEFAULT_FPS, force: bool = False) -> LearningResult:
         """Algorithm 2: grow subnodes from one baseline performance of a new user.
 
-        The first baseline frame is compared with the trajectory's first node and its subnodes;
-        when the smallest ``d_pose`` (mean joint-wise error) exceeds ``d_t,learning``, or when
-        ``force`` is set, a subnode is created for every trajectory step from the baseline frame
-        at that step. The baseline is resampled in time to the trajectory's length, so a
-        performance of another duration still maps step to step. A user enrolling again replaces
-        their own subnodes only.
+        The baseline's standing pose (its first still frames) is compared with the trajectory's
+        first node and its subnodes (:meth:`select`); when :func:`learning_needed` says so, or
+        ``force`` is set, a subnode is created for every trajectory step from the user's pose at
+        that step, read off the best rep of the baseline aligned to the parent trajectory
+        (:mod:`gwr.enrolment`), so a baseline with a lead-in, another tempo or several reps still
+        maps step to step. ``stamps`` (n,) seconds, or ``fps``, time the baseline. A user
+        enrolling again replaces their own subnodes only.
         """
         check_user_id(user)
         traj = self._trajectory(exercise)
-        X = as_poses(self._prepared(X_baseline), "baseline")
-        chosen = self.select(X, exercise)  # Algorithm 2 lines 1-2 on the first frame
-        d_first = chosen.d_pose_px
-        triggered = force or d_first > self.params_.d_learning_px or (
-            self.learning_trigger == "any_joint" and chosen.max_joint_px > self.params_.d_pose_px)
+        rec = prepare(as_poses(np.asarray(X_baseline, dtype=np.float64), "baseline"), stamps, fps, "baseline",
+                      standing_like=self.reference_poses(exercise)[0], params=self.params_)
+        chosen = self.select(rec.window, exercise)  # Algorithm 2 lines 1-2
+        needed, reason = learning_needed(chosen, self.params_, self.learning_trigger)
+        triggered = force or needed
         if triggered:
-            x = self.to_features(resample(X, len(traj)))
+            parent = self.reference_poses(exercise)
+            ref = PhaseReference(parent, fps=self.exercise_fps(exercise))
+            scale = body_scale(rec.standing, parent[0], self.params_)
+            alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
+            rep = best_rep(alignment)
+            poses = steps_from_rep(alignment, rep, rec.keypoints, rec.times, rec.standing, len(traj))
             self.subnodes_[exercise][user] = SubnodeSet(
-                user=user, exercise=exercise, weights=x.copy(), contexts=self.contexts_[traj].copy())
+                user=user, exercise=exercise, weights=self.to_features(poses),
+                contexts=self.contexts_[traj].copy())
         self.history_.append({"user": user, "exercise": exercise, "triggered": bool(triggered),
-                              "first_frame_d_pose_px": d_first, "frames": int(len(X))})
-        logger.info("user %s on %s: first-frame d_pose %.1f px, subnodes %s", user, exercise,
-                    d_first, "created" if triggered else "not needed")
-        return LearningResult(bool(triggered), d_first, chosen.user)
+                              "first_frame_d_pose_px": chosen.d_pose_px, "frames": int(len(rec.keypoints))})
+        logger.info("user %s on %s: %s: subnodes %s", user, exercise, reason,
+                    "created" if triggered else "not needed")
+        return LearningResult(bool(triggered), chosen.d_pose_px, chosen.user)
 
     def forget_user(self, user: str) -> None:
         for per in self.subnodes_.values():
             per.pop(user, None)
 
     # ------------------------------------------------------------------ scoring
-    def score(self, X_attempt: Any, exercise: str = "squat", user: str | None = None,
-              *, flag_fraction: float = 0.1) -> SequenceScore:
-        """Score an attempt frame by frame against the trajectory chosen on its first frame.
+    def score(self, X_attempt: Any, exercise: str = "squat", user: str | None = None, *,
+              stamps: Any = None, fps: float = DEFAULT_FPS, flag_fraction: float = 0.1) -> SequenceScore:
+        """Score an attempt (n_frames, 25, 3) rep by rep against the trajectory chosen on its
+        standing pose, each frame at its own phase (:func:`gwr.scoring.score_performance`)."""
+        self._check_fitted()
+        return score_performance(self, X_attempt, exercise, user, stamps=stamps, fps=fps,
+                                 flag_fraction=flag_fraction)
 
-        ``X_attempt`` is (n_frames, 25, 3) with confidences (0 = missing). Frame i is compared with
-        trajectory step i (the Subnode-GWR replays its trajectory without skipping); frames past
-        the trajectory's end are compared with its last step.
-        """
-        X = np.asarray(X_attempt, dtype=np.float64)
-        if X.ndim != 3 or X.shape[1:] not in ((25, 2), (25, 3)):
-            raise ValueError(f"attempt must have shape (n_frames, 25, 2 or 3), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ValueError("attempt contains NaN or infinite values")
-        present = X[..., 2] > 0 if X.shape[-1] == 3 else np.ones(X.shape[:2], bool)
-        seen = np.flatnonzero(present.any(axis=1))
-        if seen.size == 0:
-            raise ValueError("attempt has no frame with a person in it")
-        start = int(seen[0])
-        chosen = self.select(X[start:], exercise, user)
-        steps = frame_steps(len(X) - start, len(chosen.expected))
-        steps = np.concatenate((np.zeros(start, dtype=steps.dtype), steps))
-        expected = chosen.expected[steps]
-        roll = sequence_roll(X[start], chosen.expected[0], self.params_)
-        errors = joint_errors(X, expected, self.params_, roll=roll)
-        return SequenceScore(errors=errors, red=red_joints(errors, self.params_), steps=steps,
-                             expected=expected, selected_user=chosen.user,
-                             first_frame_d_pose_px=chosen.d_pose_px, flag_fraction=flag_fraction)
+
+def _check_fps(fps: float) -> None:
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps={fps!r} must be a number > 0")

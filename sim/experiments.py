@@ -44,6 +44,7 @@ from gwr.feedback import joint_errors, red_joints
 from gwr.gamma import GammaGWR
 from gwr.params import GWRParams
 from gwr.poses import fill_missing
+from gwr.scoring import SequenceScore
 from gwr.subnode import SubnodeGWR
 from sim.dataset import AVATAR_IDS, EXECUTIONS, VIEWS, generate, ground_truth
 
@@ -290,8 +291,24 @@ def accuracy(model: SubnodeGWR, obs: Observations, avatar: str, execution: str, 
     """Fraction of joints whose flagged status equals the ground truth; and the followed user."""
     p = obs.protocol
     score = model.score(obs.test(avatar, execution, view), user=user, flag_fraction=p.flag_fraction)
+    return float(np.mean(joint_verdicts(score, model.params_) == obs.truth(avatar, execution, view))), \
+        score.selected_user
+
+
+def joint_verdicts(score: SequenceScore, params: GWRParams) -> np.ndarray:
+    """Which joints (25,) the coach says are wrong: flagged in a rep, or moving in a rep done too fast.
+
+    The ground truth of ``speed`` (:mod:`sim.dataset`) is every joint that moves more than
+    ``d_t,pose`` in the squat, since done too fast each is off its correct position at the same
+    time; the coach follows the rep's own timing instead and says the rep is too fast, which
+    counts for the joints that move in it.
+    """
     flagged = np.array([score.joints[name].flagged for name in JOINTS])
-    return float(np.mean(flagged == obs.truth(avatar, execution, view))), score.selected_user
+    if score.too_fast:
+        inside = score.expected[score.in_rep]
+        moved = np.linalg.norm(inside - score.expected[score.standing_frame], axis=-1).max(axis=0)
+        flagged |= moved > params.d_pose_px
+    return flagged
 
 
 def summarise(per_avatar: dict[str, dict[str, float]], executions: Sequence[str]) -> dict[str, Any]:

@@ -19,7 +19,8 @@ Ground truth, per rep: ``reps`` (first and last frame of the motion) and the rep
 ``truth_red`` (25,) the joints an error execution gets wrong: red (deviation from the correct
 execution of the same body, same timing, same camera, above ``d_t,pose``) in at least
 ``flag_fraction`` of the rep's frames, as :func:`sim.dataset.ground_truth` defines it; for
-``speed`` (the rep done ``SPEED_TEMPO`` times as fast, otherwise correct) no joint is red and
+``speed`` (every rep done ``SPEED_TEMPO`` times as fast, without a pause, whatever the variant's
+own tempo; otherwise correct) no joint is red and
 ``too_fast`` is set, since the pose is right and the timing is what to correct.
 """
 from __future__ import annotations
@@ -138,6 +139,7 @@ class Performance:
     tempos: list[float] = field(default_factory=list)
     truth_red: np.ndarray = field(default_factory=lambda: np.zeros(25, bool))  # (25,)
     too_fast: bool = False
+    canonical: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # (n,) frame of the 100-frame rep
 
     @property
     def fps(self) -> float:
@@ -150,11 +152,11 @@ def _progress(u: np.ndarray) -> np.ndarray:
     return 0.5 - 0.5 * np.cos(np.pi * linear)
 
 
-def _timeline(v: Variant, tempo_factor: float) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float]]]:
+def _timeline(v: Variant) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float]]]:
     """Canonical frame of the motion (``LEAVE``..``RETURN``, or standing) at each stamp; rep spans in s."""
     spans, t = [], v.lead_in_s
     for r in range(v.reps):
-        duration = MOTION_S / (v.tempo_of(r) * tempo_factor) + (v.pause[1] if v.pause else 0.0)
+        duration = MOTION_S / (v.tempo_of(r)) + (v.pause[1] if v.pause else 0.0)
         spans.append((t, t + duration))
         t += duration + (v.rest_s if r < v.reps - 1 else 0.0)
     total = t + v.tail_s
@@ -163,9 +165,9 @@ def _timeline(v: Variant, tempo_factor: float) -> tuple[np.ndarray, np.ndarray, 
     for r, (start, end) in enumerate(spans):
         inside = (stamps >= start) & (stamps <= end)
         elapsed = stamps[inside] - start
-        speed = v.tempo_of(r) * tempo_factor * REFERENCE_FPS  # canonical frames per second
+        speed = v.tempo_of(r) * REFERENCE_FPS  # canonical frames per second
         if v.pause:
-            at_s = v.pause[0] * MOTION_S / (v.tempo_of(r) * tempo_factor)
+            at_s = v.pause[0] * MOTION_S / (v.tempo_of(r))
             elapsed = np.where(elapsed <= at_s, elapsed, np.maximum(at_s, elapsed - v.pause[1]))
         u[inside] = LEAVE + elapsed * speed
     return stamps, np.minimum(u, RETURN), spans
@@ -209,7 +211,9 @@ def perform(avatar: str | Avatar, execution: str, variant: str | Variant, view: 
     params = params or GWRParams()
     cam = replace(camera, distance_m=camera.distance_m / v.scale)
     speed = execution == "speed"
-    stamps, u, spans = _timeline(v, SPEED_TEMPO if speed else 1.0)
+    if speed:  # too fast whatever the variant's own tempo: the expert's motion in 60 % of the time, no pause
+        v = replace(v, tempo=SPEED_TEMPO, pause=None)
+    stamps, u, spans = _timeline(v)
     d = _progress(u)
     shape = "correct" if speed else execution
     joints = place(skeleton(body, _posture(shape, d)), placement)
@@ -236,6 +240,6 @@ def perform(avatar: str | Avatar, execution: str, variant: str | Variant, view: 
     truth = np.zeros(25, bool)
     for a, b in reps:
         truth |= red[keep][a:b + 1].mean(axis=0) >= flag_fraction
-    tempos = [v.tempo_of(r) * (SPEED_TEMPO if speed else 1.0) for r in range(v.reps)]
+    tempos = [v.tempo_of(r) for r in range(v.reps)]
     return Performance(body.id, execution, v, placement.name, keypoints[keep], stamps[keep], joints[keep], cam,
-                       reps, tempos, truth, speed)
+                       reps, tempos, truth, speed, u[keep])

@@ -11,11 +11,14 @@ import pytest
 from adapters.openpose import write_sequence
 from controller.cli import main
 from gwr.body25 import GROUPS, JOINTS, N_JOINTS
+from sim.avatars import make_avatar
 from sim.dataset import generate
 
 ARMS = {"RElbow", "RWrist", "LElbow", "LWrist"}
 FEET = set(GROUPS["feet"])
-EXPERT, OTHER_BODY = "01", "04"  # 04 is about 33 cm shorter than 01
+EXPERT = "01"
+# Another build than the expert's (a shorter or taller body alone is scaled to the trajectory).
+OTHER_BODY = make_avatar("other", 1.62, 25.0, leg_ratio=1.12, arm_ratio=0.85, shoulder_ratio=1.15, hip_ratio=1.2)
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +59,11 @@ def test_arms_not_raised_flags_elbows_and_wrists_and_never_the_feet(folders, tmp
 def test_the_json_has_the_issues_schema(folders, tmp_path: Path) -> None:
     result = feedback(tmp_path, "--reference", folders["reference"], "--attempt", folders["missing"],
                       "--width", "480", "--height", "320")
-    assert set(result) == {"frames", "joints", "flagged", "continual_learning"}
+    assert set(result) == {"frames", "joints", "flagged", "reps", "continual_learning", "scale"}
     assert [f["index"] for f in result["frames"]] == list(range(100))
     for frame in result["frames"]:
-        assert set(frame) == {"index", "joint_error_px", "joint_red"}
+        assert set(frame) == {"index", "phase", "in_rep", "joint_error_px", "joint_red"}
+        assert 0.0 <= frame["phase"] <= 99.0 and isinstance(frame["in_rep"], bool)
         assert len(frame["joint_error_px"]) == len(frame["joint_red"]) == N_JOINTS
         assert all(e is None or (isinstance(e, float | int) and math.isfinite(e) and e >= 0)
                    for e in frame["joint_error_px"])
@@ -72,15 +76,22 @@ def test_the_json_has_the_issues_schema(folders, tmp_path: Path) -> None:
         assert summary["mean_error_px"] is None or summary["mean_error_px"] >= 0
         assert 0.0 <= summary["red_fraction"] <= 1.0 and isinstance(summary["flagged"], bool)
     assert isinstance(result["flagged"], list) and all(n in JOINTS for n in result["flagged"])
+    [rep] = result["reps"]
+    assert set(rep) == {"index", "start_frame", "end_frame", "tempo", "too_fast", "flagged", "dominant_issue"}
+    assert rep["index"] == 1 and 0 < rep["start_frame"] < rep["end_frame"] < 100
+    assert rep["tempo"] == pytest.approx(1.0, abs=0.05) and rep["too_fast"] is False
+    assert rep["flagged"] == result["flagged"]
     cl = result["continual_learning"]
     assert set(cl) == {"triggered", "first_frame_d_pose_px"}
     assert cl["triggered"] is False and isinstance(cl["first_frame_d_pose_px"], float)
-    # the per-joint summary is the per-frame data summarised
+    # the per-joint summary is the per-frame data of the rep's frames summarised
+    inside = np.array([f["in_rep"] for f in result["frames"]])
+    assert inside.tolist() == [rep["start_frame"] <= i <= rep["end_frame"] for i in range(100)]
     errors = np.array([[np.nan if e is None else e for e in f["joint_error_px"]] for f in result["frames"]])
     red = np.array([f["joint_red"] for f in result["frames"]])
-    assert result["joints"]["LWrist"]["mean_error_px"] == pytest.approx(np.nanmean(errors[:, wrist]), abs=1e-3)
-    assert result["joints"]["RKnee"]["red_fraction"] == pytest.approx(red[:, JOINTS.index("RKnee")].mean(),
-                                                                      abs=1e-4)
+    assert result["joints"]["LWrist"]["mean_error_px"] == pytest.approx(np.nanmean(errors[inside, wrist]), abs=1e-3)
+    assert result["joints"]["RKnee"]["red_fraction"] == pytest.approx(
+        red[inside, JOINTS.index("RKnee")].mean(), abs=1e-4)
 
 
 def test_a_differently_proportioned_user_with_a_baseline_is_not_flagged(folders, tmp_path: Path) -> None:
@@ -89,8 +100,9 @@ def test_a_differently_proportioned_user_with_a_baseline_is_not_flagged(folders,
     assert without["continual_learning"]["triggered"] is False
     adapted = feedback(tmp_path, "--reference", folders["reference"], "--attempt", folders["other_correct"],
                        "--baseline", folders["other_baseline"])
-    assert adapted["continual_learning"]["triggered"] is True
-    assert adapted["continual_learning"]["first_frame_d_pose_px"] > 5.0
+    cl = adapted["continual_learning"]
+    assert cl["subnodes_created"] is True and cl["triggered"] is True and "any_joint" in cl["rule"]
+    assert cl["first_frame_d_pose_px"] > 1.0
     assert adapted["flagged"] == []
 
 

@@ -34,14 +34,18 @@ def toy_poses(n: int, seed: int = 0) -> np.ndarray:
 def toy_network(weights: np.ndarray, *, contexts: np.ndarray | None = None, habituation=None,
                 edges: dict[tuple[int, int], int] | None = None, params: GWRParams | None = None,
                 cls: type[GrowingNetwork] = GrowingNetwork) -> GrowingNetwork:
-    """A fitted network whose first ``len(weights)`` slots hold exactly the given state."""
+    """A fitted network whose first ``len(weights)`` slots hold exactly the given state.
+
+    Without ``contexts`` each node's contexts are its own weight (a held pose), so that a step
+    at the start of a sequence (``prev`` None: the sample is its own context) is decided by the
+    pose term alone."""
     params = params or GWRParams(max_nodes=8)
     net = cls(params.with_(n_epochs=1)).fit(toy_poses(2))
     n = len(weights)
     K = net.contexts_.shape[1]
     net._nodes[:] = 0.0
     net.weights_[:n] = weights
-    net.contexts_[:n] = np.zeros((n, K, DIM)) if contexts is None else contexts
+    net.contexts_[:n] = np.repeat(np.asarray(weights)[:, None], K, axis=1) if contexts is None else contexts
     net.habituation_[:] = 1.0
     if habituation is not None:
         net.habituation_[:n] = habituation
@@ -110,9 +114,19 @@ def test_global_context_is_beta_c_bk_plus_one_minus_beta_c_b_k_minus_1_with_c_b0
     assert C[2] == pytest.approx(0.7 * Cn[1, 2] + 0.3 * Cn[1, 1])
 
 
-def test_global_context_is_empty_at_the_start_of_a_sequence() -> None:
+def test_global_context_at_the_start_of_a_sequence_is_the_sample_itself() -> None:
     net = toy_network(RNG.uniform(size=(2, DIM)), params=GWRParams(n_contexts=2, max_nodes=4))
-    assert np.array_equal(net.global_context(None), np.zeros((2, DIM)))
+    x = RNG.uniform(size=DIM)
+    assert np.array_equal(net.global_context(None, x), np.stack([x, x]))
+
+
+def test_the_first_frame_of_a_sequence_picks_the_node_nearest_to_it_whatever_the_context_norms() -> None:
+    # Node 1 is nearer the sample; node 0 has a context of norm zero, which zeros as the starting
+    # context would prefer over node 1's.
+    W = np.stack([vec(0.3), vec(0.52)])
+    Cn = np.stack([np.zeros((1, DIM)), np.full((1, DIM), 0.5)])
+    net = toy_network(W, contexts=Cn)
+    assert net._step(vec(0.5), None, learn=False) == 1
 
 
 # ------------------------------------------------------------------- a whole two-frame fit
@@ -121,16 +135,19 @@ def test_two_frame_fit_follows_algorithm_1_by_hand() -> None:
     X = toy_poses(2, seed=3)
     net = SubnodeGWR(GWRParams(n_epochs=1)).fit(X)
     x0, x1 = net.to_features(X)
-    # t = 0: C = 0, nodes w0 = x0, w1 = x1 with empty contexts: b = 0 (d = 0), s = 1, a = 1 -> update.
+    # t = 0: C = x0 (a sequence starts at rest), nodes w0 = x0, w1 = x1 with empty contexts:
+    # d0 = 0.5|x0| < d1 = 0.5|x0 - x1| + 0.5|x0| -> b = 0, s = 1; h0 = 1 >= h_t -> update.
     w0, c0, w1, c1 = x0.copy(), np.zeros(DIM), x1.copy(), np.zeros(DIM)
-    w1 = w1 + 0.001 * 1.0 * (x0 - w1)  # neighbour, h = 1; w0 and c0, c1 do not move (x - w0 = 0, C = 0)
+    C = x0
+    c0 = c0 + 0.2 * 1.0 * (C - c0)  # w0 does not move (x0 - w0 = 0)
+    w1, c1 = w1 + 0.001 * 1.0 * (x0 - w1), c1 + 0.001 * 1.0 * (C - c1)  # neighbour, h = 1
     h0, h1 = 1.0 + 0.3 * 1.05 * 0.0 - 0.3, 1.0 + 0.1 * 1.05 * 0.0 - 0.1  # 0.7, 0.9
     # t = 1: C = 0.5 c0 + 0.5 w0 (previous BMU 0).
     C = 0.5 * c0 + 0.5 * w0
     d0 = 0.5 * np.linalg.norm(x1 - w0) + 0.5 * np.linalg.norm(C - c0)
     d1 = 0.5 * np.linalg.norm(x1 - w1) + 0.5 * np.linalg.norm(C - c1)
-    assert d1 < d0  # so b = 1, s = 0; a = exp(-d1) < a_t but h1 = 0.9 >= h_t -> update
-    assert math.exp(-d1) < 0.99 and h1 >= 0.3
+    assert d1 < d0  # so b = 1, s = 0; h1 = 0.9 >= h_t -> update, whatever the activity
+    assert h1 >= 0.3
     w1, c1, w0, c0 = (w1 + 0.2 * h1 * (x1 - w1), c1 + 0.2 * h1 * (C - c1),
                       w0 + 0.001 * h0 * (x1 - w0), c0 + 0.001 * h0 * (C - c0))
     h1, h0 = h1 + 0.3 * 1.05 * (1 - h1) - 0.3, h0 + 0.1 * 1.05 * (1 - h0) - 0.1

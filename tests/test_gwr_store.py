@@ -34,7 +34,7 @@ def squat(avatar: str, execution: str = "correct") -> np.ndarray:
 def build_enrolled() -> SubnodeGWR:
     """The expert's network with two users' subnodes and a second exercise."""
     model = SubnodeGWR(selection="window", selection_window=5).fit(squat("01"))
-    model.learn_user("u04", squat("04"))
+    model.learn_user("u04", squat("04"), force=True)
     model.learn_user("u03", squat("03"), force=True)
     model.add_exercise(squat("01", "legs"), "half squat")
     model.learn_user("u04", squat("04", "legs"), "half squat", force=True)

@@ -1,23 +1,27 @@
-"""Algorithm 2 (continual learning through subnodes), selection, frame-locked scoring, tolerance."""
+"""Algorithm 2 (continual learning through subnodes), selection, scoring by phase, tolerance."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from gwr.body25 import GROUPS, INDEX
-from gwr.feedback import joint_errors, mean_error
+from gwr.feedback import body_scale, joint_errors, mean_error, rescale
 from gwr.params import GWRParams
-from gwr.poses import resample
 from gwr.subnode import SubnodeGWR
+from sim.avatars import make_avatar
 from sim.dataset import generate
+from sim.lifelike import Variant, perform
 
 ARMS = {"RElbow", "RWrist", "LElbow", "LWrist"}
 FEET = set(GROUPS["feet"])
 CENTRE = (240.0, 160.0)  # of the 480×320 frame
-# Avatar 01 is the expert; 04 is much shorter (first-frame d_pose above d_t,learning);
-# 06 is close to 01 (d_pose below d_t,learning); 03 is taller than 01 (enrolled with force);
-# 07 is a short body much like 04.
-EXPERT, SHORT, SIMILAR, TALL, LIKE_SHORT = "01", "04", "06", "03", "07"
+# Avatar 01 is the expert; 04 is about 33 cm shorter; 06 is close to 01 (d_pose below
+# d_t,learning); 03 is taller than 01. Heights alone no longer
+# count (bodies are scaled to the trajectory's height): 04's proportions put a joint of its
+# first frame 5.2 px from the expert's, so the any_joint rule learns it, the mean rule does not.
+EXPERT, SHORT, SIMILAR, TALL = "01", "04", "06", "03"
+# A body of other proportions: legs 12 % longer, arms 15 % shorter, wider shoulders and hips.
+OTHER = make_avatar("other", 1.70, 24.0, leg_ratio=1.12, arm_ratio=0.85, shoulder_ratio=1.15, hip_ratio=1.2)
 
 
 def squat(avatar: str, execution: str = "correct", **kwargs) -> np.ndarray:
@@ -35,12 +39,14 @@ def model() -> SubnodeGWR:
 
     Fitted anew rather than deep-copied: see test_gwr_network's deepcopy test.
     """
-    return SubnodeGWR().fit(squat(EXPERT))
+    return SubnodeGWR(learning_trigger="any_joint").fit(squat(EXPERT))
 
 
 def first_frame_d_pose(model: SubnodeGWR, X: np.ndarray, expected_first: np.ndarray) -> float:
-    """Mean joint-wise d_pose of X's first frame against one expected pose (the paper's Eq. distance)."""
-    return float(mean_error(joint_errors(X[:1], expected_first[None], model.params_))[0])
+    """Mean joint-wise d_pose of X's first frame against one expected pose (the paper's Eq. distance),
+    the body scaled to the expected pose's height first."""
+    first = rescale(X[:1], body_scale(X[0], expected_first, model.params_))
+    return float(mean_error(joint_errors(first, expected_first[None], model.params_))[0])
 
 
 def shifted(X: np.ndarray, dx: float, dy: float) -> np.ndarray:
@@ -61,15 +67,16 @@ def rolled(X: np.ndarray, degrees: float, centre: tuple[float, float] = CENTRE) 
 
 # ----------------------------------------------------------------------- subnode creation
 def test_subnode_weights_are_the_baseline_poses_at_each_step_and_contexts_the_parents(model: SubnodeGWR) -> None:
-    B = squat(SHORT)
+    B = squat(SHORT)  # the expert's own timing: step j is frame j
     result = model.learn_user("u04", B)
     assert result.triggered and result.selected_user is None
     traj = model.trajectories_["squat"]
     subs = model.subnodes_["squat"]["u04"]
     assert subs.weights.shape == (len(traj), 50)
-    # w_l = w + (x - w) = x at every trajectory step
-    assert subs.weights == pytest.approx(model.to_features(B[..., :2]), abs=1e-12)
-    assert model.user_poses("u04") == pytest.approx(B[..., :2], abs=1e-9)
+    # w_l = w + (x - w) = x, the baseline's pose at the step (the baseline is smoothed, and a
+    # step's time is found by the phase tracker: within a pixel of frame j)
+    err = np.linalg.norm(model.user_poses("u04") - B[..., :2], axis=-1)
+    assert np.median(err) < 0.5 and err.max() < 3.0
     assert np.array_equal(subs.contexts, model.contexts_[traj])
     assert not np.shares_memory(subs.contexts, model.contexts_)
     # the parent nodes are left as they were
@@ -77,34 +84,54 @@ def test_subnode_weights_are_the_baseline_poses_at_each_step_and_contexts_the_pa
     assert model.users_ == ["u04"]
 
 
-def test_a_baseline_of_another_length_is_resampled_to_the_trajectory(model: SubnodeGWR) -> None:
-    B = squat(SHORT, n_frames=80)
-    model.learn_user("u04", B)
-    expected = resample(B[..., :2], len(model.trajectories_["squat"]))
-    assert model.user_poses("u04") == pytest.approx(expected, abs=1e-9)
-    assert model.user_poses("u04")[[0, -1]] == pytest.approx(B[[0, -1], :, :2], abs=1e-9)
+@pytest.mark.parametrize("variant", [Variant("slow, lead-in", lead_in_s=1.0, tail_s=0.5, tempo=0.75),
+                                     Variant("fast, 12 fps", lead_in_s=0.5, tail_s=0.5, tempo=1.3, fps=12.0),
+                                     Variant("two reps", lead_in_s=0.5, rest_s=1.0, tail_s=0.5, reps=2)],
+                         ids=lambda v: v.name)
+def test_a_baseline_with_a_lead_in_another_tempo_or_two_reps_maps_step_to_step(model: SubnodeGWR,
+                                                                              variant: Variant) -> None:
+    """The baseline's rep is aligned to the trajectory: each step gets the pose of the same phase."""
+    B = perform(SHORT, "correct", variant)
+    model.learn_user("u04", B.keypoints, stamps=B.stamps)
+    err = np.linalg.norm(model.user_poses("u04") - squat(SHORT)[..., :2], axis=-1)
+    assert np.median(err) < 1.0 and np.percentile(err, 99) < 4.0
+
+
+def test_a_baseline_without_a_complete_rep_is_refused(model: SubnodeGWR) -> None:
+    with pytest.raises(ValueError, match="no complete rep"):
+        model.learn_user("u04", squat(SHORT)[:50], force=True)  # stops at the bottom of the squat
 
 
 def test_first_frame_d_pose_is_the_mean_joint_error_against_the_trajectory_start(model: SubnodeGWR) -> None:
     B = squat(SHORT)
     d = first_frame_d_pose(model, B, model.reference_poses()[0])
-    assert model.learn_user("u04", B).first_frame_d_pose_px == pytest.approx(d)
-    assert d > model.params_.d_learning_px
+    assert model.learn_user("u04", B).first_frame_d_pose_px == pytest.approx(d, abs=0.05)  # B smoothed
+    assert 0.5 < d < model.params_.d_learning_px
+
+
+def test_a_body_only_taller_or_farther_away_is_not_told_apart_from_the_expert(model: SubnodeGWR) -> None:
+    far = squat(EXPERT).copy()
+    feet = far[0, list(np.r_[11, 14, 19:25]), :2].mean(axis=0)
+    far[..., :2] = feet + 0.9 * (far[..., :2] - feet)  # 10 % smaller: standing 11 % farther away
+    chosen = model.select(far[:1])
+    assert chosen.d_pose_px < 0.5 and chosen.max_joint_px < 1.0
 
 
 @pytest.mark.parametrize("margin, triggered", [(-0.01, True), (+0.01, False)], ids=["above", "below"])
 def test_learning_triggers_above_d_learning_and_not_below(trained: SubnodeGWR, margin: float,
                                                            triggered: bool) -> None:
-    B = squat(SIMILAR)
+    B = squat(OTHER)
     d = first_frame_d_pose(trained, B, trained.reference_poses()[0])
     model = SubnodeGWR(GWRParams(d_learning_px=d + margin)).fit(squat(EXPERT))
     result = model.learn_user("u06", B)
+    assert result.first_frame_d_pose_px == pytest.approx(d, abs=0.05)
     assert result.triggered is triggered
     assert ("u06" in model.subnodes_["squat"]) is triggered
     assert model.history_[-1]["triggered"] is triggered
 
 
-def test_a_similar_body_does_not_trigger_learning_with_the_mean_test(model: SubnodeGWR) -> None:
+def test_a_similar_body_does_not_trigger_learning_with_the_mean_test() -> None:
+    model = SubnodeGWR().fit(squat(EXPERT))
     result = model.learn_user("u06", squat(SIMILAR))
     assert result.first_frame_d_pose_px < model.params_.d_learning_px
     assert not result.triggered and model.users_ == []
@@ -128,7 +155,7 @@ def test_force_creates_subnodes_whatever_the_distance(model: SubnodeGWR) -> None
 def test_selection_picks_the_parent_or_the_closest_subnode_set(model: SubnodeGWR) -> None:
     model.learn_user("u04", squat(SHORT))
     model.learn_user("u03", squat(TALL), force=True)
-    for avatar, user in ((EXPERT, None), (SHORT, "u04"), (TALL, "u03"), (LIKE_SHORT, "u04")):
+    for avatar, user in ((EXPERT, None), (SHORT, "u04"), (TALL, "u03")):
         X = squat(avatar)
         chosen = model.select(X)
         by_hand = {u: first_frame_d_pose(model, X, poses[0]) for u, poses in model.candidates()}
@@ -136,12 +163,13 @@ def test_selection_picks_the_parent_or_the_closest_subnode_set(model: SubnodeGWR
         assert chosen.d_pose_px == pytest.approx(by_hand[user])
 
 
-def test_a_body_like_an_enrolled_users_reuses_their_subnodes(model: SubnodeGWR) -> None:
-    model.learn_user("u04", squat(SHORT))
-    result = model.learn_user("u07", squat(LIKE_SHORT))
-    assert result.selected_user == "u04" and not result.triggered
-    assert result.first_frame_d_pose_px < model.params_.d_learning_px
-    assert model.users_ == ["u04"]
+def test_a_body_like_an_enrolled_users_reuses_their_subnodes() -> None:
+    model = SubnodeGWR().fit(squat(EXPERT))
+    model.learn_user("uo", squat(OTHER), force=True)
+    like = make_avatar("like other", 1.62, 25.0, leg_ratio=1.11, arm_ratio=0.86, shoulder_ratio=1.14, hip_ratio=1.2)
+    result = model.learn_user("ul", squat(like))
+    assert result.selected_user == "uo" and not result.triggered
+    assert model.users_ == ["uo"]
 
 
 def test_enrolling_a_user_again_replaces_only_that_users_subnodes(model: SubnodeGWR) -> None:
@@ -149,16 +177,19 @@ def test_enrolling_a_user_again_replaces_only_that_users_subnodes(model: Subnode
     model.learn_user("u03", squat(TALL), force=True)
     kept = model.subnodes_["squat"]["u04"].weights.copy()
     again = squat(TALL, jitter_px=1.0, seed=3)
+    before = model.user_poses("u03")
     model.learn_user("u03", again, force=True)
     assert np.array_equal(model.subnodes_["squat"]["u04"].weights, kept)
-    assert model.user_poses("u03") == pytest.approx(again[..., :2], abs=1e-9)
+    assert not np.array_equal(model.user_poses("u03"), before)
+    # the new baseline's poses, its jitter smoothed out
+    assert np.median(np.linalg.norm(model.user_poses("u03") - squat(TALL)[..., :2], axis=-1)) < 1.0
     model.forget_user("u03")
     assert model.users_ == ["u04"] and np.array_equal(model.subnodes_["squat"]["u04"].weights, kept)
 
 
 def test_selection_user_follows_the_given_users_own_subnodes(trained: SubnodeGWR) -> None:
     model = SubnodeGWR(selection="user").fit(squat(EXPERT))
-    model.learn_user("u04", squat(SHORT))
+    model.learn_user("u04", squat(SHORT), force=True)
     model.learn_user("u03", squat(TALL), force=True)
     attempt = squat(TALL)
     assert model.score(attempt, user="u04").selected_user == "u04"
@@ -181,27 +212,36 @@ def test_unknown_exercise_is_refused_naming_it(model: SubnodeGWR) -> None:
 def test_users_are_kept_per_exercise(model: SubnodeGWR) -> None:
     model.add_exercise(squat(EXPERT, "legs"), "half squat")
     model.learn_user("u04", squat(SHORT, "legs"), "half squat", force=True)
+    assert model.exercise_fps("half squat") == 30.0
     assert "u04" in model.subnodes_["half squat"] and "u04" not in model.subnodes_["squat"]
     assert model.score(squat(SHORT)).selected_user is None
 
 
 # -------------------------------------------------------------------------------- scoring
-def test_scoring_is_frame_locked_and_held_at_the_last_step(trained: SubnodeGWR) -> None:
+def test_each_frame_is_compared_at_its_own_phase_whatever_the_standing_before_and_after(
+        trained: SubnodeGWR) -> None:
     X = squat(EXPERT)
     n = len(trained.trajectories_["squat"])
-    longer = np.concatenate((X, X[-1:].repeat(20, axis=0)))
+    longer = np.concatenate((X[:1].repeat(40, axis=0), X, X[-1:].repeat(20, axis=0)))
     s = trained.score(longer)
-    assert s.steps.tolist() == list(range(n)) + [n - 1] * 20
-    assert s.expected == pytest.approx(trained.reference_poses()[s.steps])
+    assert [(r.start_frame > 40, r.end_frame < 40 + n) for r in s.reps] == [(True, True)]
+    assert s.flagged == [] and not s.red.any()
+    inside = s.phase[s.in_rep]
+    assert np.all(np.diff(inside) >= 0)  # forward or holding within the rep
+    # frame 40 + i shows step i: the tracked phase is within the timing tolerance of it where the
+    # trajectory moves (during holds every step of the hold is the same pose)
+    moving = np.flatnonzero(np.linalg.norm(np.diff(trained.reference_poses(), axis=0), axis=-1).mean(axis=1) > 1.0)
+    assert np.median(np.abs(s.phase[40 + moving] - moving)) <= 1.0
+    assert s.expected == pytest.approx(trained.reference_poses()[np.clip(np.round(s.phase).astype(int), 0, n - 1)],
+                                       abs=6.0)
 
 
-def test_frames_before_the_person_appears_are_skipped_by_the_selection(trained: SubnodeGWR) -> None:
+def test_frames_before_the_person_appears_are_not_scored(trained: SubnodeGWR) -> None:
     X = squat(EXPERT)
-    late = np.concatenate((np.zeros((5, 25, 3)), X[:-5]))
+    late = np.concatenate((np.zeros((5, 25, 3)), X))
     s = trained.score(late)
-    assert s.steps[5:].tolist() == list(range(len(X) - 5))
-    assert np.isnan(s.errors[:5]).all() and not s.red[:5].any()
-    assert s.flagged == []
+    assert np.isnan(s.errors[:5]).all() and not s.red[:5].any() and not s.in_rep[:5].any()
+    assert s.flagged == [] and len(s.reps) == 1
 
 
 def test_the_experts_correct_squat_flags_nothing_and_arms_not_raised_flags_elbows_and_wrists(
@@ -237,12 +277,12 @@ def test_the_tolerance_is_bounded(trained: SubnodeGWR) -> None:
 
 
 def test_a_differently_proportioned_user_is_adapted_to_through_subnodes(model: SubnodeGWR) -> None:
-    correct, arms = squat(SHORT), squat(SHORT, "arms")
+    correct, arms = squat(OTHER), squat(OTHER, "arms")
     before = model.score(correct).flagged
     assert before != []  # judged against the expert's body, a correct squat looks wrong
-    model.learn_user("u04", squat(SHORT, jitter_px=0.5, seed=1))
+    model.learn_user("uo", squat(OTHER, jitter_px=0.5, seed=1))
     after = model.score(correct)
-    assert after.selected_user == "u04" and after.flagged == []
+    assert after.selected_user == "uo" and after.flagged == []
     flagged = set(model.score(arms).flagged)
     assert ARMS <= flagged and not flagged & FEET
     # no forgetting: the expert is still judged against the parent nodes
@@ -254,8 +294,11 @@ def test_scores_name_every_joint_with_its_summary(trained: SubnodeGWR) -> None:
     s = trained.score(squat(EXPERT, "arms"))
     assert list(s.joints) == list(INDEX)
     wrist = s.joints["RWrist"]
-    assert wrist.flagged and wrist.red_fraction == pytest.approx(s.red[:, INDEX["RWrist"]].mean())
-    assert wrist.mean_error_px == pytest.approx(np.nanmean(s.errors[:, INDEX["RWrist"]]))
+    inside = s.in_rep  # the summary is over the rep's frames
+    assert 0 < inside.sum() < len(inside)
+    assert wrist.flagged and wrist.red_fraction == pytest.approx(s.red[inside, INDEX["RWrist"]].mean())
+    assert wrist.mean_error_px == pytest.approx(np.nanmean(s.errors[inside, INDEX["RWrist"]]))
+    assert [r.flagged for r in s.reps] == [s.flagged]
 
 
 def test_bad_attempts_are_refused(trained: SubnodeGWR) -> None:

@@ -16,12 +16,16 @@ from gwr.messages import Feedback, key
 from gwr.params import GWRParams
 from gwr.positioning import check_positioning
 from gwr.service import LOST_AFTER_S, FeedbackService
+from gwr.phase import PhaseReference
+from gwr.stillness import STILL_FRAMES, StillnessGate
 from gwr.subnode import SubnodeGWR
-from gwr.tempo import STILL_FRAMES, ReferenceRep, StillnessGate
+from sim.avatars import make_avatar
 from sim.camera import View
 from sim.dataset import generate
 
 FPS = 30.0
+# Another build than the expert's (a body only shorter or taller is scaled to the trajectory's).
+OTHER = make_avatar("other", 1.62, 25.0, leg_ratio=1.12, arm_ratio=0.85, shoulder_ratio=1.15, hip_ratio=1.2)
 
 
 @pytest.fixture(scope="module")
@@ -132,14 +136,15 @@ def test_feedback_messages_follow_the_wire_contract(r1: Robot) -> None:
     assert max(f["phase"] for f in r1.feedback) > 0.5  # past the bottom of the squat (step T/2)
 
 
-def test_a_rep_done_too_fast_has_tempo_below_one_and_tempo_as_its_issue(r1: Robot) -> None:
+def test_a_rep_done_too_fast_has_its_tempo_above_the_threshold_and_tempo_as_its_issue(r1: Robot,
+                                                                                     model: SubnodeGWR) -> None:
     r1.control(cmd="start")
     r1.send(performance("01", "speed", 2))
     done = r1.named("rep_done")
     assert len(done) == 2
-    for e in done:
-        assert e["tempo"] < 0.75
-        assert e["dominant_issue"] == "tempo"
+    for e in done:  # the rep in 60 % of the expert's time: tempo 1/0.6
+        assert e["tempo"] == pytest.approx(1 / 0.6, rel=0.05) and e["tempo"] > model.params_.too_fast_tempo
+        assert e["too_fast"] is True and e["dominant_issue"] == "tempo"
 
 
 @pytest.mark.parametrize(("execution", "issue"), [("arms", "arms"), ("head", "head"), ("legs", "legs")])
@@ -150,9 +155,9 @@ def test_the_dominant_issue_names_the_body_part_done_wrong(r1: Robot, execution:
     assert done["dominant_issue"] == issue
 
 
-def test_reference_rep_lies_inside_the_trajectory(model: SubnodeGWR) -> None:
-    ref = ReferenceRep.of(model.reference_poses("squat"), model.params_)
-    assert 0 < ref.leave_step < ref.return_step < ref.n_steps
+def test_the_trajectory_s_rep_landmarks_lie_inside_it_in_order(model: SubnodeGWR) -> None:
+    ref = PhaseReference(model.reference_poses("squat"), model.exercise_fps("squat"))
+    assert 0 < ref.leave_step < ref.start_step < ref.peak_step < ref.finish_step < ref.return_step < ref.n_steps - 1
     assert ref.excursion_px > 20.0
 
 
@@ -161,21 +166,21 @@ def test_enrolment_makes_a_different_body_s_correct_reps_clean(r1: Robot, tmp_pa
                                                               bus: InMemoryBus, model_file: Path,
                                                               clock: Clock) -> None:
     r1.control(cmd="start", user="ana")
-    r1.send(performance("04", "correct", 1))
+    r1.send(performance(OTHER, "correct", 1))
     assert red_frames(r1.feedback) > 50  # the expert's trajectory does not fit this body
     r1.control(cmd="stop")
 
     reply = r1.control(cmd="enroll", user="ana", exercise="squat")
     assert reply["ok"] is True
-    r1.send(performance("04", "correct", 1))
+    r1.send(performance(OTHER, "correct", 1))
     (done,) = r1.named("enrollment_done")
     assert done["user"] == "ana" and done["triggered"] is True and done["profile_saved"] is True
-    assert done["first_frame_d_pose_px"] > 5.0
+    assert done["first_frame_d_pose_px"] > 2.0
     assert (tmp_path / "profiles" / "ana.npz").is_file()
 
     r1.feedback.clear()
     assert r1.control(cmd="start", user="ana")["enrolled"] is True
-    r1.send(performance("04", "correct", 2))
+    r1.send(performance(OTHER, "correct", 2))
     assert len(r1.feedback) == 200 and red_frames(r1.feedback) == 0
     assert [e["rep"] for e in r1.named("rep_done")][-2:] == [1, 2]  # counted afresh from start
 
@@ -187,7 +192,7 @@ def test_enrolment_makes_a_different_body_s_correct_reps_clean(r1: Robot, tmp_pa
                              clock=clock, threaded=False):
             r9 = Robot(other_bus, "r9", clock)
             assert r9.control(cmd="start", user="ana")["enrolled"] is True
-            r9.send(performance("04", "correct", 1))
+            r9.send(performance(OTHER, "correct", 1))
             assert red_frames(r9.feedback) == 0
     finally:
         other_bus.close()
@@ -220,7 +225,7 @@ def test_enrolment_of_a_person_walking_into_place_selects_on_the_still_frame_and
     assert WALK_FRAMES < selected["seq"] <= WALK_FRAMES + STILL_FRAMES + 1
     assert selected["user"] == "dee" and selected["mode"] == "enroll"
     (done,) = r1.named("enrollment_done")
-    assert done["triggered"] is True  # 04's body differs from the expert's
+    assert done["triggered"] is True  # 04's proportions differ from the expert's (a joint > 5 px)
 
 
 def test_exercise_after_walking_in_counts_the_rep(r1: Robot) -> None:
@@ -241,10 +246,10 @@ def test_keypoint_jitter_of_a_person_standing_still_is_not_motion(r1: Robot) -> 
 
 def test_selected_event_says_when_a_known_user_s_body_no_longer_fits(r1: Robot) -> None:
     r1.control(cmd="enroll", user="eve")
-    r1.send(performance("04", "correct", 1))
+    r1.send(performance(OTHER, "correct", 1))
     r1.events.clear()
     r1.control(cmd="start", user="eve")
-    r1.send(generate("04", "correct")[:10])
+    r1.send(generate(OTHER, "correct")[:10])
     (same,) = r1.named("selected")
     assert same["followed"] == "eve" and same["learning_needed"] is False
     assert same["first_frame_d_pose_px"] < 1.0
@@ -253,7 +258,7 @@ def test_selected_event_says_when_a_known_user_s_body_no_longer_fits(r1: Robot) 
     r1.send(generate("01", "correct")[:10])  # eve's body changed: now the expert's
     changed = r1.named("selected")[-1]
     assert changed["followed"] == "eve" and changed["learning_needed"] is True
-    assert changed["first_frame_d_pose_px"] > 5.0
+    assert "any_joint" in changed["learning_rule"] and changed["first_frame_d_pose_px"] > 2.0
 
 
 def test_stillness_gate_waits_for_consecutive_still_usable_frames() -> None:
@@ -619,16 +624,12 @@ def test_a_camera_with_fewer_frames_a_second_is_followed_by_time(r1: Robot) -> N
         assert 0.9 <= e["tempo"] <= 1.1 and e["flagged"] == [] and e["dominant_issue"] is None, e
 
 
-def test_without_usable_stamps_one_pose_is_one_step() -> None:
-    from gwr.tempo import ReferenceRep, RepTracker
-    ref = ReferenceRep.of(generate("01", "correct")[:, :, :2], GWRParams())
-    stamped, unstamped = RepTracker(ref), RepTracker(ref)
-    for tracker, stamps in ((stamped, [0.0, 2 / FPS, 4 / FPS, 6 / FPS]), (unstamped, [None] * 4)):
-        tracker.update(1e9, stamps[0])  # leaves standing
-        for t in stamps[1:]:
-            tracker.update(1e9, t)
-    assert stamped.frame == 6 and unstamped.frame == 3
-    jumpy = RepTracker(ref)
-    jumpy.update(1e9, 0.0)
-    jumpy.update(1e9, 100.0)  # a stamp a hundred seconds on: one step, not three thousand
-    assert jumpy.frame == 1
+def test_poses_whose_stamps_do_not_advance_count_one_frame_of_the_trajectory_s_rate(r1: Robot) -> None:
+    """A stamp that repeats or jumps back is no clock: each such pose is one step at 30 fps."""
+    r1.control(cmd="start")
+    for kp in performance("01", "correct", 1):
+        r1.seq += 1
+        r1.bus.publish(key(r1.robot, "pose"), {"seq": r1.seq, "stamp": 5.0, "width": 480, "height": 320,
+                                               "keypoints": np.asarray(kp).tolist()})
+    (done,) = r1.named("rep_done")
+    assert done["tempo"] == pytest.approx(1.0, abs=0.1) and done["flagged"] == []

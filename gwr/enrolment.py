@@ -1,0 +1,60 @@
+"""A user's baseline performance as one pose per trajectory step (Algorithm 2's input).
+
+Algorithm 2 grows one subnode per trajectory step from the new user's pose *at that step*. A
+person's baseline never has the expert's timing, and it comes with standing before and after,
+sometimes several reps: resampling the whole recording to the trajectory's length would give
+step ``j`` a pose of another phase. The baseline is instead aligned to the parent trajectory by
+the phase tracker (:func:`gwr.phase.align`); its best rep (the complete rep whose path costs
+least) is read off at the time the path passes each step (poses interpolated between frames,
+so a camera delivering 10 frames a second still gives every step a pose), and the steps
+before and after the rep are the person's own standing pose.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from gwr.phase import Alignment, RepSpan
+
+EXTEND_S = 1.0
+
+
+class NoRepError(ValueError):
+    """A recording in which no complete rep was found."""
+
+
+def best_rep(alignment: Alignment) -> RepSpan:
+    """The complete rep of ``alignment`` whose path costs least per frame."""
+    if not alignment.reps:
+        raise NoRepError("no complete rep found (the person must leave standing, go through the "
+                         "exercise and come back to standing)")
+    return min(alignment.reps, key=lambda r: float(np.mean(alignment.cost[r.start_frame:r.end_frame + 1])))
+
+
+def steps_from_rep(alignment: Alignment, rep: RepSpan, poses: np.ndarray, times: np.ndarray,
+                   standing: np.ndarray, n_steps: int) -> np.ndarray:
+    """The person's pose (n_steps, 25, 2) at each trajectory step of ``rep``.
+
+    ``poses`` (n, 25, 2|3) and ``times`` (n,) are the aligned recording's; ``standing`` (25, 2|3)
+    fills the steps the rep's path does not reach.
+    """
+    t_all = np.asarray(times, dtype=np.float64)
+    # a second of standing either side (not into another rep), for the steps that settle into it
+    others = [r for r in alignment.reps if r is not rep]
+    first = max([r.end_frame + 1 for r in others if r.end_frame < rep.start_frame], default=0)
+    last = min([r.start_frame - 1 for r in others if r.start_frame > rep.end_frame], default=len(t_all) - 1)
+    a = max(first, int(np.searchsorted(t_all, t_all[rep.start_frame] - EXTEND_S)), 0)
+    b = min(last, int(np.searchsorted(t_all, t_all[rep.end_frame] + EXTEND_S, side="right")) - 1)
+    path = np.maximum.accumulate(alignment.phase[a:b + 1])
+    path = path + 1e-9 * np.arange(len(path))  # strictly increasing where the path holds
+    t = t_all[a:b + 1]
+    xy = np.asarray(poses, dtype=np.float64)[a:b + 1, :, :2]
+    steps = np.arange(n_steps, dtype=np.float64)
+    when = np.interp(steps, path, t)
+    hi = np.clip(np.searchsorted(t, when, side="right"), 1, len(t) - 1) if len(t) > 1 else np.zeros(n_steps, int)
+    lo = np.maximum(hi - 1, 0)
+    span = np.maximum(t[hi] - t[lo], 1e-9)
+    w = np.clip((when - t[lo]) / span, 0.0, 1.0)[:, None, None]
+    out = (1.0 - w) * xy[lo] + w * xy[hi]
+    outside = (steps < path[0]) | (steps > path[-1])
+    out[outside] = np.asarray(standing, dtype=np.float64)[:, :2]
+    return out

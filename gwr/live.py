@@ -1,0 +1,160 @@
+"""One robot's live session inside the feedback service: its mode, its person, its phase tracker.
+
+Per pose (:meth:`RobotState.observe`), in order:
+
+1. the keypoints are filtered (:class:`gwr.filters.OneEuroFilter`, stamps from the pose);
+2. outside ``idle``, until a standing pose is taken, the stillness gate waits for the person to
+   stand still (:mod:`gwr.stillness`) in a pose that looks like standing (a person who is still
+   at the bottom of a squat is not standing: :data:`STANDING_PLAUSIBLE_PX`); then Algorithm 2
+   lines 1-2 select what to follow (the requesting user's subnodes when enrolled, else the
+   smallest first-frame ``d_pose``), the body scale and the camera roll are taken, and a
+   :class:`gwr.phase.PhaseTracker` starts on the selected trajectory;
+3. the tracker places the pose along the trajectory; the caller scores it there (batched over
+   robots) and hands the errors back to :meth:`RobotState.finish` for the rep verdict.
+
+The per-joint red threshold (:func:`gwr.feedback.joint_thresholds`) follows the person's
+wobble, measured on their still frames outside reps (the selection window first, then every
+still stretch between reps, the last ``NOISE_FRAMES`` of them).
+"""
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gwr.feedback import body_scale, joint_thresholds, sequence_roll
+from gwr.filters import OneEuroFilter, pooled_noise_floor
+from gwr.params import GWRParams
+from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate
+from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
+from gwr.subnode import Selection
+
+logger = logging.getLogger(__name__)
+
+ENROLL_BUFFER_FRAMES = 3000  # 100 s at 30 fps: the longest baseline an enrolment can record
+NOISE_FRAMES = 90  # still frames outside reps kept to measure the wobble
+STANDING_PLAUSIBLE_PX = 30.0  # a still pose farther than this from standing (scaled) is not standing
+
+
+@dataclass
+class Followed:
+    """A trajectory prepared for tracking, shared by every robot that follows it."""
+
+    expected: np.ndarray  # (T, 25, 2) px
+    reference: PhaseReference
+
+
+@dataclass
+class RobotState:
+    """Everything the service knows about one robot."""
+
+    robot: str
+    mode: str = "idle"  # idle | exercise | enroll
+    user: str = ""
+    exercise: str = "squat"
+    still: StillnessGate = field(default_factory=StillnessGate)
+    filter: OneEuroFilter = field(default_factory=OneEuroFilter)
+    selection: Selection | None = None
+    followed: Followed | None = None
+    tracker: PhaseTracker | None = None
+    standing: np.ndarray | None = None  # (25, 3) the person's own standing pose
+    roll: float = 0.0  # camera roll measured on the standing pose, held
+    scale: float = 1.0  # the person's standing height over the trajectory's
+    thresholds: np.ndarray | None = None  # (25,) red threshold per joint
+    noise_frames: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))
+    noise_runs: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # run id of each
+    rep_errors: list[np.ndarray] = field(default_factory=list)
+    rep_red: list[np.ndarray] = field(default_factory=list)
+    rep_stamps: list[float] = field(default_factory=list)
+    rep_frame: int = 0  # frames since the rep in progress started
+    recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
+    recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
+    enroll_frames: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
+    enroll_stamps: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
+    last_pose: tuple[np.ndarray, int, int, float] | None = None  # keypoints, width, height, arrival
+    last_seen: float | None = None  # arrival of the last usable pose
+    lost: bool = False
+    last_positioning: float = -np.inf
+    reps_before: int = 0  # reps of this start before the person was lost
+    stats: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
+        ("poses_in", "feedback_out", "dropped", "events_out", "reps", "controls", "control_errors"), 0))
+    _run: int = 0
+
+    @property
+    def reps(self) -> int:
+        return self.reps_before + (self.tracker.reps if self.tracker is not None else 0)
+
+    def reset(self, mode: str, user: str, exercise: str) -> None:
+        self.mode, self.user, self.exercise = mode, user, exercise
+        self.reps_before = 0
+        self.forget_person()
+
+    def forget_person(self) -> None:
+        """The person is gone (or a new start): select again on their next still frames."""
+        if self.tracker is not None:
+            self.reps_before += self.tracker.reps
+        self.selection = self.followed = self.tracker = self.standing = self.thresholds = None
+        self.rep_errors, self.rep_red, self.rep_stamps, self.rep_frame = [], [], [], 0
+        self.enroll_frames.clear()
+        self.enroll_stamps.clear()
+        self.noise_frames.clear()
+        self.noise_runs.clear()
+        self.still.reset()
+        self.filter.reset()
+        self.recent_red.clear()
+        self.recent_raw.clear()
+
+    # ------------------------------------------------------------------ per pose
+    def begin(self, chosen: Selection, followed: Followed, window: np.ndarray, params: GWRParams) -> None:
+        """Start following ``chosen`` from the still ``window`` (k, 25, 3) of filtered frames."""
+        standing = standing_pose(window)
+        self.selection, self.followed, self.standing = chosen, followed, standing
+        self.scale = body_scale(standing, followed.expected[0], params)
+        self.roll = sequence_roll(standing, followed.expected[0], params)
+        self.tracker = PhaseTracker(followed.reference, standing, self.scale)
+        self._run += 1
+        for frame in window:
+            self.noise_frames.append(frame)
+            self.noise_runs.append(self._run)
+        self.update_thresholds(params)
+
+    def update_thresholds(self, params: GWRParams) -> None:
+        """The per-joint red thresholds from the wobble of the still frames kept."""
+        frames = np.array(self.noise_frames)
+        runs = np.array(self.noise_runs)
+        noise = np.full(25, np.nan)
+        if len(frames):
+            # one run at a time: each measured from its own median
+            pooled = [pooled_noise_floor(frames, runs == r) for r in np.unique(runs)]
+            with np.errstate(invalid="ignore"):
+                noise = np.sqrt(np.nanmean(np.stack(pooled) ** 2, axis=0)) if pooled else noise
+        self.thresholds = joint_thresholds(params, noise)
+
+    def track(self, tracker: PhaseTracker, filtered: np.ndarray, stamp: float, still: bool,
+              params: GWRParams) -> PhaseUpdate:
+        """Place one filtered pose along the trajectory; keep it for the wobble when still outside a
+        rep (a new run after each rep); a rep that starts takes the thresholds measured so far."""
+        update = tracker.update(filtered, stamp)
+        if update.started:
+            self.update_thresholds(params)
+            self._run += 1
+        elif not update.in_rep and not update.finished and still:
+            self.noise_frames.append(filtered)
+            self.noise_runs.append(self._run)
+        return update
+
+    def rep_so_far(self, errors: np.ndarray, red: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
+        """Keep a frame of the rep in progress (or the frame that completes it); in pose order."""
+        if update.started:
+            self.rep_errors, self.rep_red, self.rep_stamps, self.rep_frame = [], [], [], 0
+        if update.in_rep or update.finished:
+            self.rep_errors.append(errors)
+            self.rep_red.append(red)
+            self.rep_stamps.append(stamp)
+            self.rep_frame += 1
+
+    def describe(self) -> dict[str, Any]:
+        return {"mode": self.mode, "user": self.user, "exercise": self.exercise, "reps": self.reps}

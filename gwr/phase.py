@@ -1,0 +1,528 @@
+"""Phase tracking: where along the exercise trajectory each frame of a performance is.
+
+The Subnode-GWR replays an exercise as its trajectory of BMUs (Eq. store_exercise), one step per
+frame of the expert's recording. A person never moves with the expert's timing: they stand a
+while first, go faster or slower, pause, rest between reps, and a robot's camera delivers 8 to
+30 frames a second. Comparing frame ``i`` with step ``i`` then compares the wrong poses. The
+tracker instead maps each frame to a continuous position along the trajectory (a fractional
+step), causally for the live service (:meth:`PhaseTracker.update`) and offline for a recording
+(:func:`align`), with one model:
+
+- **states**: the trajectory's steps on a grid of ``substeps`` per step, poses interpolated
+  between the trajectory's nodes;
+- **moves**: forward or hold, never backward, at most ``max_tempo`` times the expert's speed over
+  the time since the last pose (from the pose stamps: a dropped frame is a longer step), so that
+  the way down and the way up through the same pose are told apart by the order the
+  trajectory's recurrent context gave its nodes; from the trajectory's standing end back to its
+  standing start (the next rep), and, rarely, from anywhere back to the start (a rep broken off);
+- **evidence**: a robust per-body-part cost. Each part is measured in its parent's frame (legs
+  from the feet, trunk from the hips, arms from their shoulder, head from the neck) as its
+  *displacement from the person's own standing pose*, scaled to the trajectory's body height,
+  against the trajectory's displacement from its own standing step. Displacements cancel
+  most of a body's proportions; parts in their parent's frame keep an error upstream (knees
+  that do not bend) from moving every part downstream. Each joint's cost is capped
+  (``cap_px``), so a part in error adds a constant, not a pull; and each part counts by how far
+  it has moved from standing (its share of the trajectory's range of that part, at least
+  ``weight_floor``): a part that stays at standing while others move is the part in error.
+  Knees that do not bend therefore read as a legs error half-way down, not as "still
+  standing"; arms that do not rise as an arms error;
+- **decoding**: live, the forward (filtering) posterior, its maximum refined to a fraction of a
+  step, held monotone within a rep; offline, the Viterbi path.
+
+Reps (:class:`RepCounter`, shared by both): a rep starts when the phase passes the step where
+the trajectory is ``leave_fraction`` of its excursion from standing, and is done when it
+passes ``return_fraction`` of it on the way up; its frames are those between leaving and
+regaining ``return_fraction`` of the excursion. Tempo is the expert's duration between the two
+``leave_fraction`` crossings over this rep's (seconds, crossing times interpolated between
+frames): 1.0 the expert's speed, 2.0 twice as fast.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gwr.body25 import FEET, INDEX, N_JOINTS
+from gwr.feedback import ANCHOR_SCALE_PX, body_height, feet_translation
+
+logger = logging.getLogger(__name__)
+
+# part -> (joint, the joints whose mean is its origin; none: the feet, found robustly)
+PHASE_PARTS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
+    "legs": tuple((j, ()) for j in ("MidHip", "RHip", "LHip", "RKnee", "LKnee")),
+    "trunk": tuple((j, ("MidHip",)) for j in ("Neck", "RShoulder", "LShoulder")),
+    "arms": (("RElbow", ("RShoulder",)), ("RWrist", ("RShoulder",)),
+             ("LElbow", ("LShoulder",)), ("LWrist", ("LShoulder",))),
+    "head": tuple((j, ("Neck",)) for j in ("Nose", "REye", "LEye", "REar", "LEar")),
+}
+_PAIRS = [(INDEX[j], [INDEX[a] for a in anchors], p) for p, (part, members) in enumerate(PHASE_PARTS.items())
+          for j, anchors in members]
+_JOINT = np.array([j for j, _, _ in _PAIRS])
+_ANCHOR = np.zeros((len(_PAIRS), N_JOINTS))
+for _row, (_, _anchors, _) in enumerate(_PAIRS):
+    if _anchors:
+        _ANCHOR[_row, _anchors] = 1.0 / len(_anchors)
+_ON_FEET = _ANCHOR.sum(axis=1) == 0
+_PART = np.array([p for _, _, p in _PAIRS])
+_MEMBERS = np.zeros((len(_PAIRS), len(PHASE_PARTS)))
+_MEMBERS[np.arange(len(_PAIRS)), _PART] = 1.0
+_ANCHOR_USED = _ANCHOR > 0
+_ANCHOR_COUNT = _ANCHOR_USED.sum(axis=1)
+_FEET_INDEX = np.array(FEET)
+
+
+def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
+    """Each phase joint's displacement (..., J, 2) px from the standing pose, in its parent's frame.
+
+    The legs are measured from the feet (where the feet moved, robustly: a misplaced ankle does
+    not move the hips), the trunk from the hips, the arms from their shoulder, the head from the
+    neck. NaN where the joint or its origin is missing.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    standing = np.asarray(standing, dtype=np.float64)
+    flat = poses.reshape((-1,) + poses.shape[-2:])
+    xy = flat[..., :2]
+    present = flat[..., 2] > 0 if flat.shape[-1] == 3 else np.ones(flat.shape[:2], bool)
+    ref = np.broadcast_to(standing[:, :2], xy.shape)
+    feet = feet_translation(xy, present, ref)  # (n, 2)
+    anchor = np.einsum("jk,nkc->njc", _ANCHOR, xy)
+    anchor[:, _ON_FEET] = feet[:, None]
+    s_anchor = np.einsum("jk,kc->jc", _ANCHOR, standing[:, :2])
+    disp = (xy[:, _JOINT] - anchor) - (standing[_JOINT, :2] - s_anchor)
+    ok = present[:, _JOINT] & np.all(present[:, None, :] | ~_ANCHOR_USED, axis=-1)
+    disp = np.where(ok[..., None], disp, np.nan)
+    return disp.reshape(poses.shape[:-2] + disp.shape[-2:])
+
+
+SUPPORT = 1e-9  # states whose belief is below this share of the largest are not weighed
+
+
+@dataclass(frozen=True)
+class PhaseParams:
+    """Hyper-parameters of the phase tracker (module docstring); defaults chosen by measurement
+    on lifelike performances (bench/bench_phase.py)."""
+
+    substeps: int = 2
+    max_tempo: float = 2.5
+    sigma_px: float = 1.5
+    cap_px: float = 12.0
+    weight_floor: float = 0.02
+    min_range_px: float = 8.0
+    p_wrap: float = 0.3
+    p_restart: float = 1e-4
+    leave_fraction: float = 0.2
+    return_fraction: float = 0.1
+    max_gap_s: float = 1.0
+
+    def check(self) -> "PhaseParams":
+        if not isinstance(self.substeps, int) or not 1 <= self.substeps <= 16:
+            raise ValueError(f"substeps={self.substeps!r} must be an integer in 1..16")
+        for name in ("max_tempo", "sigma_px", "cap_px", "max_gap_s", "min_range_px"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
+        for name in ("weight_floor", "p_wrap", "p_restart"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must lie in [0, 1)")
+        if not 0.0 < self.return_fraction <= self.leave_fraction < 1.0:
+            raise ValueError("need 0 < return_fraction <= leave_fraction < 1")
+        return self
+
+
+def interpolate(expected: np.ndarray, phase: np.ndarray | float) -> np.ndarray:
+    """Poses of a trajectory (T, ...) at fractional steps ``phase`` (linear between steps)."""
+    expected = np.asarray(expected, dtype=np.float64)
+    x = np.clip(np.asarray(phase, dtype=np.float64), 0.0, len(expected) - 1.0)
+    lo = np.minimum(np.floor(x).astype(np.intp), len(expected) - 1)
+    hi = np.minimum(lo + 1, len(expected) - 1)
+    w = (x - lo).reshape(x.shape + (1,) * (expected.ndim - 1))
+    return (1.0 - w) * expected[lo] + w * expected[hi]
+
+
+class PhaseReference:
+    """A trajectory prepared for tracking: its states, part displacements and rep landmarks.
+
+    Parameters
+    ----------
+    expected : ndarray of shape (T, 25, 2)
+        The followed trajectory in pixels (parent nodes or a user's subnodes).
+    fps : float, default=30.0
+        The rate the trajectory's steps were recorded at.
+    params : PhaseParams, default=PhaseParams()
+
+    Attributes
+    ----------
+    states : ndarray of shape (n_states,)   fractional steps of the grid
+    leave_step, return_step : float         steps at ``return_fraction`` of the excursion (rep span)
+    start_step, finish_step : float         steps at ``leave_fraction`` (rep start, tempo clock)
+    duration_s : float                      the expert's time between the two ``leave_fraction`` steps
+    height_px : float                       body height at step 0
+    """
+
+    def __init__(self, expected: np.ndarray, fps: float = 30.0, params: PhaseParams | None = None) -> None:
+        self.params = p = (params or PhaseParams()).check()
+        if not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps={fps!r} must be a finite number > 0")
+        self.expected = np.asarray(expected, dtype=np.float64)
+        if self.expected.ndim != 3 or self.expected.shape[1:] != (N_JOINTS, 2) or len(self.expected) < 2:
+            raise ValueError(f"trajectory must have shape (T >= 2, 25, 2), got {self.expected.shape}")
+        self.fps, self.n_steps = float(fps), len(self.expected)
+        self.states = np.arange((self.n_steps - 1) * p.substeps + 1) / p.substeps
+        self.displacement = part_displacement(interpolate(self.expected, self.states), self.expected[0])
+        moved = np.linalg.norm(self.displacement, axis=-1) @ _MEMBERS / _MEMBERS.sum(axis=0)  # (n_states, P)
+        # a part that hardly moves in the exercise (the head, relative to the neck) tells nothing
+        # about the phase, only its wobble: it is left out
+        part_range = moved.max(axis=0)
+        self.part_range = np.maximum(part_range, 1e-6)
+        self.informative = part_range >= p.min_range_px
+        self.height_px = body_height(self.expected[0])
+        d = moved.mean(axis=1)
+        self.excursion_px = float(d.max())
+        peak = int(np.argmax(d))
+        self.peak_step = float(self.states[peak])
+        # the way up is measured to the trajectory's last step: a recording rarely ends in exactly
+        # the pose it started from (a step, the arms held a little differently)
+        end = part_displacement(self.expected[-1:], self.expected[0])[0]
+        to_end = np.linalg.norm(self.displacement - end, axis=-1) @ _MEMBERS / _MEMBERS.sum(axis=0)
+        d_end = to_end.mean(axis=1)
+        self.start_step = self._crossing(d, p.leave_fraction, peak, down=True)
+        self.leave_step = self._crossing(d, p.return_fraction, peak, down=True)
+        self.finish_step = self._crossing(d_end, p.leave_fraction, peak, down=False)
+        self.return_step = self._crossing(d_end, p.return_fraction, peak, down=False)
+        self.duration_s = max(self.finish_step - self.start_step, 1.0) / self.fps
+        self._start_region = np.flatnonzero(self.states <= self.leave_step)
+        self._end_region = np.flatnonzero(self.states >= self.return_step)
+
+    def _crossing(self, d: np.ndarray, fraction: float, peak: int, *, down: bool) -> float:
+        """First state on the way down beyond ``fraction`` of the excursion from the start; on the
+        way up, the first within it of the end (``d`` measured from the start or the end)."""
+        level = fraction * self.excursion_px
+        if down:
+            over = np.flatnonzero(d[: peak + 1] > level)
+            return float(self.states[over[0]]) if over.size else 0.0
+        under = np.flatnonzero(d[peak:] < level)
+        return float(self.states[peak + under[0]]) if under.size else float(self.states[-1])
+
+    @property
+    def n_states(self) -> int:
+        return len(self.states)
+
+    def band(self, dt: float) -> int:
+        """Largest forward move, in states, over ``dt`` seconds."""
+        steps = min(dt, self.params.max_gap_s) * self.fps * self.params.max_tempo
+        return max(1, int(math.ceil(steps * self.params.substeps)))
+
+    def cost(self, displacement: np.ndarray, seen: np.ndarray, departure: np.ndarray,
+             states: np.ndarray | None = None) -> np.ndarray:
+        """Robust cost px of one frame's part displacements (J, 2) (module docstring), at every
+        state or at ``states`` (indices) only; ``seen`` (J,) marks the joints measured."""
+        table = self.displacement if states is None else self.displacement[states]
+        diff = table - displacement
+        err = np.minimum(np.sqrt(np.einsum("sjc,sjc->sj", diff, diff)), self.params.cap_px)
+        count = seen @ _MEMBERS
+        weight = np.where((count > 0) & self.informative, np.maximum(departure, self.params.weight_floor), 0.0)
+        total = weight.sum()
+        if total <= 0:
+            return np.zeros(len(table))
+        per_joint = (weight / (np.maximum(count, 1) * total))[_PART] * seen  # (J,): part weight over its joints
+        return err @ per_joint
+
+
+@dataclass
+class RepSpan:
+    """One completed rep: frames, crossing times and tempo."""
+
+    index: int  # 1-based
+    start_frame: int  # first frame past ``leave_step``
+    end_frame: int  # the frame that passed ``return_step``
+    start_s: float
+    end_s: float
+    tempo: float
+
+
+class RepCounter:
+    """Turns a stream of (phase, stamp) into rep starts and ends (module docstring)."""
+
+    def __init__(self, reference: PhaseReference) -> None:
+        self.ref = reference
+        self.reps = 0
+        self.in_rep = False
+        self.spans: list[RepSpan] = []
+        self._prev: tuple[float, float] | None = None
+        self._first_frame = -1
+        self._t_start = self._t_finish = math.nan
+
+    def _cross(self, level: float, phase: float, stamp: float) -> float:
+        """Time the phase passed ``level`` between the previous frame and this one."""
+        if self._prev is None:
+            return stamp
+        p0, t0 = self._prev
+        if p0 >= level or phase <= p0:
+            return stamp
+        return t0 + (level - p0) / (phase - p0) * (stamp - t0)
+
+    def update(self, phase: float, stamp: float, frame: int) -> tuple[bool, bool, bool]:
+        """(started, finished, aborted) for this frame."""
+        ref = self.ref
+        started = finished = aborted = False
+        if self._prev is not None and self._prev[0] >= ref.return_step and phase < self._prev[0]:
+            self._prev = (0.0, self._prev[1])  # wrapped to the start: the next rep begins from standing
+        if self.in_rep and phase <= ref.leave_step:
+            if self._prev is not None and self._prev[0] >= ref.finish_step:  # back at the start from the way up
+                finished = self._finish(*self._prev, frame - 1)
+            else:
+                self.in_rep, aborted = False, True
+                logger.debug("rep broken off at frame %d", frame)
+        if not self.in_rep:
+            if ref.leave_step < phase < ref.return_step and self._first_frame < 0:
+                self._first_frame = frame
+            if phase <= ref.leave_step:
+                self._first_frame = -1
+            if ref.start_step <= phase < ref.return_step and (self._prev is None or self._prev[0] < ref.start_step):
+                self.in_rep, started = True, True
+                self._t_start = self._cross(ref.start_step, phase, stamp)
+                if self._first_frame < 0:
+                    self._first_frame = frame
+        if self.in_rep:
+            if phase >= ref.finish_step and math.isnan(self._t_finish):
+                self._t_finish = self._cross(ref.finish_step, phase, stamp)
+            if phase >= ref.return_step:
+                finished = self._finish(phase, stamp, frame)
+        self._prev = (phase, stamp)
+        return started, finished, aborted
+
+    def _finish(self, phase: float, stamp: float, frame: int) -> bool:
+        """Close the rep in progress on ``frame``."""
+        if math.isnan(self._t_finish):
+            self._t_finish = stamp
+        self.reps += 1
+        duration = max(self._t_finish - self._t_start, 1e-6)
+        self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish,
+                                  self.ref.duration_s / duration))
+        self.in_rep = False
+        self._first_frame, self._t_finish = -1, math.nan
+        return True
+
+    def close(self, frame: int) -> bool:
+        """The recording ended: a rep past its way-up crossing (``finish_step``) counts as done."""
+        if self.in_rep and self._prev is not None and self._prev[0] >= self.ref.finish_step:
+            return self._finish(*self._prev, frame)
+        return False
+
+    @property
+    def tempo(self) -> float:
+        return self.spans[-1].tempo if self.spans else 0.0
+
+
+@dataclass
+class PhaseUpdate:
+    """What one frame did."""
+
+    phase: float  # fractional trajectory step
+    in_rep: bool
+    started: bool
+    finished: bool
+    aborted: bool
+    reps: int
+    tempo: float  # the last finished rep's tempo (0 before the first)
+    rep: RepSpan | None = None  # the rep this frame finished
+
+
+class _Observer:
+    """The person's part displacements from their own standing pose, in the trajectory's pixels.
+
+    :meth:`displacement` is :func:`part_displacement` for one pose, written out for the live
+    service's per-frame budget (the same numbers; ``test_phase`` holds them equal).
+    """
+
+    def __init__(self, reference: PhaseReference, standing: np.ndarray, scale: float) -> None:
+        self.ref = reference
+        self.scale = float(scale) if math.isfinite(scale) and scale > 0 else 1.0
+        st = np.asarray(standing, dtype=np.float64)
+        self.standing = st
+        self._st_xy = st[:, :2]
+        local = st[_JOINT, :2] - _ANCHOR @ st[:, :2]
+        self._st_local = np.where(_ON_FEET[:, None], st[_JOINT, :2], local)
+
+    def displacement(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(J, 2) displacement (0 where unseen), (J,) seen and (P,) departure (share of the part's
+        range) of one pose (25, 3)."""
+        kp = np.asarray(keypoints, dtype=np.float64)
+        xy = kp[:, :2]
+        present = kp[:, 2] > 0
+        feet = present[_FEET_INDEX]
+        if feet.sum() >= 2:
+            idx, w = _FEET_INDEX, feet.astype(np.float64)
+        else:  # fewer than two feet seen: every seen joint
+            idx, w = slice(None), present.astype(np.float64)
+        d = xy[idx] - self._st_xy[idx]
+        t = (w @ d) / max(w.sum(), 1.0)
+        r = d - t
+        w = w / (1.0 + np.einsum("jc,jc->j", r, r) / ANCHOR_SCALE_PX ** 2)
+        t = (w @ d) / max(w.sum(), 1e-12)
+        anchor = _ANCHOR @ xy
+        anchor[_ON_FEET] = t
+        disp = (xy[_JOINT] - anchor - self._st_local) / self.scale
+        seen = present[_JOINT] & ((_ANCHOR_USED @ present) >= _ANCHOR_COUNT)
+        disp[~seen] = 0.0
+        norm = np.sqrt(np.einsum("jc,jc->j", disp, disp))
+        count = seen @ _MEMBERS
+        moved = (norm * seen) @ _MEMBERS / np.maximum(count, 1)
+        return disp, seen, np.minimum(moved / self.ref.part_range, 1.0)
+
+
+class PhaseTracker:
+    """Causal phase tracking of one person along one trajectory (module docstring).
+
+    Parameters
+    ----------
+    reference : PhaseReference
+    standing : ndarray of shape (25, 3)
+        The person's own standing pose (the selection frame, or the median of still frames).
+    scale : float, default=1.0
+        The person's standing body height over the trajectory's.
+    """
+
+    def __init__(self, reference: PhaseReference, standing: np.ndarray, scale: float = 1.0) -> None:
+        self.ref = reference
+        self.observer = _Observer(reference, standing, scale)
+        self.counter = RepCounter(reference)
+        self.frame = -1
+        self.phase = 0.0
+        self.clock = 0.0  # seconds since the first pose, by the stamps where they make sense
+        self._stamp: float | None = None
+        self._belief = np.zeros(reference.n_states)
+        self._belief[reference._start_region] = 1.0 / len(reference._start_region)
+
+    @property
+    def reps(self) -> int:
+        return self.counter.reps
+
+    @property
+    def in_rep(self) -> bool:
+        return self.counter.in_rep
+
+    def update(self, keypoints: np.ndarray, stamp: float | None = None) -> PhaseUpdate:
+        """Take the next pose (25, 3) stamped ``stamp`` seconds."""
+        self.frame += 1
+        ref, p = self.ref, self.ref.params
+        # the tracker's own clock: the stamps where they advance by up to max_gap_s, else one frame
+        # at the trajectory's rate (a stamp that repeats, goes back or jumps is no clock)
+        dt = 1.0 / ref.fps
+        if stamp is not None and self._stamp is not None and 0.0 < stamp - self._stamp <= p.max_gap_s:
+            dt = stamp - self._stamp
+        if stamp is not None:
+            self._stamp = stamp
+        self.clock = dt if self.frame == 0 else self.clock + dt
+        disp, seen, departure = self.observer.displacement(keypoints)
+        belief = _predict(self._belief, ref, ref.band(dt))
+        # the evidence only where the belief can be: a rep in progress has a few states to weigh
+        support = np.flatnonzero(belief > SUPPORT * belief.max())
+        cost = ref.cost(disp, seen, departure, support)
+        weighed = np.zeros_like(belief)
+        weighed[support] = belief[support] * np.exp(-(cost - cost.min()) / p.sigma_px)
+        belief = weighed
+        total = belief.sum()
+        self._belief = belief / total if total > 0 else np.full(ref.n_states, 1.0 / ref.n_states)
+        best = int(np.argmax(self._belief))
+        lo, hi = max(0, best - p.substeps), min(ref.n_states, best + p.substeps + 1)
+        w = self._belief[lo:hi]
+        phase = float(w @ ref.states[lo:hi] / w.sum())
+        if self.counter.in_rep and phase > ref.leave_step:
+            phase = max(phase, self.phase)  # never backward within a rep
+        self.phase = phase
+        started, finished, aborted = self.counter.update(phase, self.clock, self.frame)
+        return PhaseUpdate(phase, self.counter.in_rep, started, finished, aborted, self.counter.reps,
+                           self.counter.tempo, self.counter.spans[-1] if finished else None)
+
+
+def _predict(belief: np.ndarray, ref: PhaseReference, band: int) -> np.ndarray:
+    """One transition of the belief (module docstring: moves): forward within ``band`` states,
+    the standing end to the standing start, a rare restart. Sums (filtering)."""
+    p = ref.params
+    b = belief.copy()
+    end, start = ref._end_region, ref._start_region
+    wrapped = p.p_wrap * b[end].sum()
+    b[end] *= 1.0 - p.p_wrap
+    restart = p.p_restart * b.sum()
+    b *= 1.0 - p.p_restart
+    b[start] += (wrapped + restart) / len(start)
+    cs = np.concatenate(([0.0], np.cumsum(b)))
+    idx = np.arange(ref.n_states)
+    out = cs[idx + 1] - cs[np.maximum(idx - band, 0)]
+    out /= band + 1
+    n = ref.n_states
+    overflow = np.maximum(idx + band - (n - 1), 0) / (band + 1)
+    out[-1] += float(b @ overflow)
+    return out
+
+
+@dataclass
+class Alignment:
+    """The offline alignment of a recording to a trajectory."""
+
+    phase: np.ndarray  # (n_frames,) fractional steps
+    reps: list[RepSpan] = field(default_factory=list)
+    in_rep: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (n_frames,) frames inside a rep
+    cost: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_frames,) px, the path's cost
+
+
+def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,
+          scale: float = 1.0) -> Alignment:
+    """Viterbi path of a whole recording (n, 25, 3) stamped ``stamps`` (n,) seconds; reps on it."""
+    ref, p = reference, reference.params
+    kp = np.asarray(keypoints, dtype=np.float64)
+    t = np.asarray(stamps, dtype=np.float64)
+    n, ns = len(kp), ref.n_states
+    if n == 0:
+        return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
+    observer = _Observer(ref, standing, scale)
+    costs = np.empty((n, ns))
+    for i in range(n):
+        costs[i] = ref.cost(*observer.displacement(kp[i]))
+    emit = -costs / p.sigma_px
+    log_wrap, log_stay = math.log(max(p.p_wrap, 1e-300)), math.log(1.0 - p.p_wrap)
+    log_restart = math.log(max(p.p_restart, 1e-300))
+    score = np.full(ns, -np.inf)
+    score[ref._start_region] = 0.0
+    score += emit[0]
+    back = np.zeros((n, ns), dtype=np.int32)
+    back[0] = np.arange(ns)
+    start, end = ref._start_region, ref._end_region
+    for i in range(1, n):
+        dt = t[i] - t[i - 1]
+        band = ref.band(dt if 0.0 < dt <= p.max_gap_s else 1.0 / ref.fps)
+        prev = score.copy()
+        prev[end] += log_stay
+        # into the start region: from the best end state (wrap) or anywhere (restart)
+        j_end = end[int(np.argmax(score[end]))]
+        j_any = int(np.argmax(score))
+        entry = max((score[j_end] + log_wrap, j_end), (score[j_any] + log_restart, j_any))
+        best = prev.copy()
+        arg = np.arange(ns)
+        for k in range(1, band + 1):
+            shifted = np.full(ns, -np.inf)
+            shifted[k:] = prev[:-k]
+            better = shifted > best
+            best[better] = shifted[better]
+            arg[better] = np.arange(ns)[better] - k
+        into = best[start] < entry[0]
+        best[start[into]] = entry[0]
+        arg[start[into]] = entry[1]
+        back[i] = arg
+        score = best + emit[i] - math.log(band + 1)
+    path = np.empty(n, dtype=np.intp)
+    path[-1] = int(np.argmax(score))
+    for i in range(n - 1, 0, -1):
+        path[i - 1] = back[i, path[i]]
+    phase = ref.states[path]
+    counter = RepCounter(ref)
+    in_rep = np.zeros(n, bool)
+    for i in range(n):
+        counter.update(float(phase[i]), float(t[i]), i)
+        in_rep[i] = counter.in_rep
+    counter.close(n - 1)
+    for span in counter.spans:
+        in_rep[span.start_frame:span.end_frame + 1] = True
+    return Alignment(phase, counter.spans, in_rep, costs[np.arange(n), path])

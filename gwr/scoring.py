@@ -1,0 +1,239 @@
+"""Scoring a whole recorded performance rep by rep (``coach feedback``, the experiments).
+
+The offline counterpart of the live service, with the same parts: the recording is smoothed
+(:func:`gwr.filters.smooth_sequence`), the person's standing pose taken from their first still
+frames (:func:`gwr.stillness.find_standing`), the trajectory to follow selected on it (Algorithm 2
+lines 1-2), each frame placed along it by the phase tracker (:func:`gwr.phase.align`), and every
+frame compared with the trajectory at its own phase, within ``timing_tolerance_steps``, after
+scaling the person's body height to the trajectory's (:func:`frame_errors`). Reps are judged one
+by one (:mod:`gwr.verdict`); frames before the first rep and after the last are compared but
+never count as errors.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from gwr.body25 import JOINTS
+from gwr.feedback import (
+    body_scale,
+    joint_errors,
+    joint_thresholds,
+    mean_error,
+    red_joints,
+    rescale,
+    sequence_roll,
+)
+from gwr.filters import frame_times, noise_floor, pooled_noise_floor, smooth_sequence
+from gwr.params import GWRParams
+from gwr.phase import Alignment, PhaseReference, align, interpolate
+from gwr.positioning import usable_mask
+from gwr.stillness import STILL_FRAMES, still_mask, still_windows
+from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
+
+if TYPE_CHECKING:
+    from gwr.subnode import SubnodeGWR
+
+logger = logging.getLogger(__name__)
+Scorer = Callable[..., np.ndarray]
+
+
+def candidate_phases(phase: np.ndarray, tolerance: float) -> np.ndarray:
+    """The phases (3, n) each frame is compared at: its own and ``tolerance`` steps either side."""
+    phase = np.asarray(phase, dtype=np.float64)
+    return np.stack([phase - tolerance, phase, phase + tolerance]) if tolerance > 0 else phase[None]
+
+
+def frame_errors(observed: np.ndarray, expected: np.ndarray, phase: np.ndarray, params: GWRParams,
+                 roll: float, scale: float, scorer: Scorer = joint_errors) -> np.ndarray:
+    """Per-joint ``d_pose`` (n, 25) of frames (n, 25, 3) against trajectory ``expected`` (T, 25, 2)
+    at their ``phase`` (n,): the least over the timing tolerance, in the trajectory's pixels."""
+    phases = candidate_phases(phase, params.timing_tolerance_steps)
+    obs = rescale(observed, scale)
+    k, n = phases.shape
+    errors = scorer(np.tile(obs, (k, 1, 1)), interpolate(expected, phases.reshape(-1)), params, roll=roll)
+    return np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+
+
+@dataclass
+class RepScore:
+    """One rep of a scored performance."""
+
+    index: int
+    start_frame: int
+    end_frame: int
+    tempo: float
+    too_fast: bool
+    flagged: list[str]
+    summary: dict[str, Any] = field(repr=False, default_factory=dict)
+
+
+@dataclass
+class JointSummary:
+    mean_error_px: float | None
+    red_fraction: float
+    flagged: bool
+
+
+@dataclass
+class SequenceScore:
+    """The verdict on a whole performance, frame by frame, joint by joint and rep by rep.
+
+    ``joints`` summarise the frames inside reps; a joint is ``flagged`` when any rep flags it.
+    """
+
+    errors: np.ndarray  # (n_frames, 25) px, NaN where missing
+    red: np.ndarray  # (n_frames, 25) bool
+    phase: np.ndarray  # (n_frames,) fractional trajectory step each frame was compared at
+    expected: np.ndarray  # (n_frames, 25, 2) px, the trajectory at that phase
+    in_rep: np.ndarray  # (n_frames,) bool
+    reps: list[RepScore]
+    selected_user: str | None
+    first_frame_d_pose_px: float
+    scale: float = 1.0
+    thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    standing_frame: int = 0
+    flag_fraction: float = FLAG_FRACTION
+    joints: dict[str, JointSummary] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        inside = self.errors[self.in_rep]
+        valid = ~np.isnan(inside)
+        red_frac = self.red[self.in_rep].sum(axis=0) / max(int(self.in_rep.sum()), 1)
+        flagged = set(self.flagged)
+        for j, name in enumerate(JOINTS):
+            mean = float(np.nanmean(inside[:, j])) if valid[:, j].any() else None
+            self.joints[name] = JointSummary(mean, float(red_frac[j]), name in flagged)
+
+    @property
+    def flagged(self) -> list[str]:
+        names = {n for r in self.reps for n in r.flagged}
+        return [n for n in JOINTS if n in names]
+
+    @property
+    def too_fast(self) -> bool:
+        return any(r.too_fast for r in self.reps)
+
+
+def check_performance(X: Any, name: str = "attempt") -> np.ndarray:
+    """A recording as (n_frames, 25, 3) float, or ValueError naming what is wrong."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 3 or X.shape[1:] not in ((25, 2), (25, 3)):
+        raise ValueError(f"{name} must have shape (n_frames, 25, 2 or 3), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    if X.shape[-1] == 2:
+        X = np.concatenate((X, np.ones(X.shape[:2] + (1,))), axis=-1)
+    return X
+
+
+@dataclass
+class Prepared:
+    """A recording made ready for tracking: smoothed, timed, its standing pose found."""
+
+    keypoints: np.ndarray  # (n, 25, 3) smoothed
+    times: np.ndarray  # (n,) seconds from the first frame
+    usable: np.ndarray  # (n,) a person in view
+    standing_frame: int
+    window: np.ndarray  # (k, 25, 3) the still frames the standing pose is the median of
+    standing: np.ndarray  # (25, 3)
+
+
+STANDING_SLACK_PX = 2.0  # a still window this close to the best one counts as standing too (the earliest wins)
+
+
+def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: str = "attempt", *,
+            standing_like: np.ndarray | None = None, params: GWRParams | None = None) -> Prepared:
+    """Smooth, time and find the standing pose of a recording (module docstring).
+
+    The standing pose is the median of the first still frames; with ``standing_like`` (25, 2), the
+    trajectory's first step, of the earliest still window that looks like it about as much as the
+    best one does, since a recording that starts mid-rep is first still at the bottom of the squat.
+    """
+    X = check_performance(X, name)
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"{name}: frame rate {fps!r} must be a number > 0")
+    t = frame_times(stamps, len(X), fps)
+    ok = usable_mask(X)
+    if not ok.any():
+        raise ValueError(f"{name}: no frame with a person in it")
+    Xf = smooth_sequence(X, t)
+    windows = still_windows(Xf, t, ok)
+    if standing_like is not None:
+        # the frame most like standing, in case no still window is (a recording cut mid-rep, still
+        # only at the bottom of the squat)
+        d_frames = unlike_standing(Xf, standing_like, params or GWRParams())
+        d_frames[~ok] = np.inf
+        best = int(np.argmin(d_frames))
+        if windows:
+            d = unlike_standing(np.stack([w for _, w in windows]), standing_like, params or GWRParams())
+            near = np.flatnonzero(d <= min(d.min(), d_frames[best]) + STANDING_SLACK_PX)
+            if near.size:
+                end, standing = windows[int(near[0])]
+                return Prepared(Xf, t, ok, end, Xf[max(0, end - STILL_FRAMES):end + 1], standing)
+        logger.info("%s: no still standing frames; frame %d, the most like standing, taken instead", name, best)
+        return Prepared(Xf, t, ok, best, Xf[best:best + 1], Xf[best])
+    if not windows:  # never still: the first frame with a person
+        first = int(np.flatnonzero(ok)[0])
+        logger.info("%s: the person never stands still; frame %d taken as their standing pose", name, first)
+        return Prepared(Xf, t, ok, first, Xf[first:first + 1], Xf[first])
+    end, standing = windows[0]
+    return Prepared(Xf, t, ok, end, Xf[max(0, end - STILL_FRAMES):end + 1], standing)
+
+
+def unlike_standing(poses: np.ndarray, standing_like: np.ndarray, params: GWRParams) -> np.ndarray:
+    """Mean joint error (n,) of poses (n, 25, 3) from a standing pose, each scaled to its height."""
+    like = np.broadcast_to(np.asarray(standing_like, dtype=np.float64)[:, :2], poses.shape[:-1] + (2,))
+    scaled = np.stack([rescale(w, body_scale(w, standing_like, params)) for w in poses])
+    return np.nan_to_num(mean_error(joint_errors(scaled, like, params)), nan=np.inf)
+
+
+AWAY_FROM_REP_S = 0.3
+
+
+def _noise(rec: Prepared, alignment: Alignment) -> np.ndarray:
+    """The estimator's wobble per joint (25,): over the person's still frames outside reps."""
+    near = np.zeros(len(rec.times), bool)
+    for span in alignment.reps:
+        near |= (rec.times >= rec.times[span.start_frame] - AWAY_FROM_REP_S) & (
+            rec.times <= rec.times[span.end_frame] + AWAY_FROM_REP_S)
+    mask = still_mask(rec.keypoints, rec.times) & rec.usable & ~near
+    mask[: max(rec.standing_frame - STILL_FRAMES, 0)] = False  # walking into place
+    noise = pooled_noise_floor(rec.keypoints, mask)
+    return np.where(np.isnan(noise), noise_floor(rec.window), noise)
+
+
+def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: str | None = None, *,
+                      stamps: np.ndarray | None = None, fps: float = 30.0,
+                      flag_fraction: float = FLAG_FRACTION) -> SequenceScore:
+    """Score a recorded attempt (n_frames, 25, 3) rep by rep (module docstring)."""
+    params = model.params_
+    rec = prepare(X, stamps, fps, standing_like=model.reference_poses(exercise)[0], params=params)
+    chosen = model.select(rec.window, exercise, user)
+    expected = chosen.expected
+    scale = body_scale(rec.standing, expected[0], params)
+    ref = PhaseReference(expected, fps=model.exercise_fps(exercise))
+    alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
+    roll = sequence_roll(rec.standing, expected[0], params)
+    errors = frame_errors(rec.keypoints, expected, alignment.phase, params, roll, scale)
+    thresholds = joint_thresholds(params, _noise(rec, alignment))
+    red = red_joints(errors, params, thresholds) & rec.usable[:, None]
+    reps = []
+    for span in alignment.reps:
+        sl = slice(span.start_frame, span.end_frame + 1)
+        summary = rep_summary(errors[sl], red[sl], params, span.tempo, flag_fraction)
+        reps.append(RepScore(span.index, span.start_frame, span.end_frame, span.tempo, summary["too_fast"],
+                             summary["flagged"], summary))
+    if not reps:
+        logger.info("attempt: no complete rep found; nothing is scored as an error")
+    return SequenceScore(errors=errors, red=red, phase=alignment.phase, expected=interpolate(expected, alignment.phase),
+                         in_rep=alignment.in_rep, reps=reps, selected_user=chosen.user,
+                         first_frame_d_pose_px=chosen.d_pose_px, scale=scale, thresholds=thresholds,
+                         standing_frame=rec.standing_frame, flag_fraction=flag_fraction)
+
+
+__all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
+           "flagged_joints", "frame_errors", "prepare", "score_performance", "unlike_standing"]

@@ -1,0 +1,130 @@
+"""Standing still: when a person's standing pose can be taken (Algorithm 2's first frame).
+
+Selecting on the first frame a person is seen takes someone still walking into place as their
+standing pose: their rep then never "returns to standing". The standing pose is therefore taken
+once the person stands still: ``frames`` + 1 consecutive usable frames whose mean joint speed
+(:func:`joint_speed`) is below ``px_per_frame`` — a speed per frame of the reference rate, 30 fps,
+so that a camera delivering 10 frames a second is held to the same speed in pixels a second
+(45 px/s by default; walking in at 3 m is about 120). The pose is the per-joint median of those
+frames, which a single frame's wobble does not move.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+STILL_FRAMES = 5  # frame-to-frame steps a person must stand still over (6 frames, 0.2 s at 30 fps)
+STILL_PX_PER_FRAME = 1.5  # mean joint speed below which they stand still, px per 1/30 s
+REFERENCE_FPS = 30.0
+
+
+def joint_speed(frames: np.ndarray, stamps: np.ndarray | None = None) -> float:
+    """Mean joint speed in px per 1/30 s over consecutive frames (k + 1, 25, 2|3), k ≥ 1.
+
+    Per joint present in every frame, the least-squares slope of x and of y over the frames'
+    times (``stamps`` in seconds, else one frame per 1/30 s); the norm of that velocity, averaged
+    over the joints (inf when no joint is present throughout). A slope rather than frame
+    differences: an estimator's jitter of σ px adds about 1.8σ to every frame difference but
+    only about 0.3σ to the slope over 6 frames.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    present = frames[..., 2].min(axis=0) > 0 if frames.shape[-1] == 3 else np.ones(frames.shape[1], bool)
+    if len(frames) < 2 or not present.any():
+        return float("inf")
+    t = np.arange(len(frames), dtype=np.float64)
+    if stamps is not None:
+        s = np.asarray(stamps, dtype=np.float64) * REFERENCE_FPS
+        if s.shape == t.shape and np.all(np.isfinite(s)) and np.all(np.diff(s) > 0):
+            t = s
+    t = t - t.mean()
+    velocity = np.einsum("t,tjc->jc", t, frames[:, present, :2]) / (t @ t)
+    return float(np.linalg.norm(velocity, axis=1).mean())
+
+
+def standing_pose(frames: np.ndarray) -> np.ndarray:
+    """Per-joint median of still frames (k, 25, 3): the standing pose, confidence the minimum."""
+    frames = np.asarray(frames, dtype=np.float64)
+    out = np.median(frames, axis=0)
+    out[:, 2] = frames[..., 2].min(axis=0)
+    return out
+
+
+class StillnessGate:
+    """Says when a person has stood still long enough to take their standing pose.
+
+    Fed one frame at a time; ``update`` is True on the frame that completes ``frames`` + 1
+    consecutive usable frames slower than ``px_per_frame``; :attr:`window` then holds them. An
+    unusable frame (None) starts the count again. ``frames=0``: the first usable frame.
+
+    Parameters
+    ----------
+    frames : int, default=STILL_FRAMES
+    px_per_frame : float, default=STILL_PX_PER_FRAME
+    """
+
+    def __init__(self, frames: int = STILL_FRAMES, px_per_frame: float = STILL_PX_PER_FRAME) -> None:
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
+            raise ValueError(f"still_frames={frames!r} must be an integer >= 0")
+        if not (isinstance(px_per_frame, (int, float)) and np.isfinite(px_per_frame) and px_per_frame > 0):
+            raise ValueError(f"still_px_per_frame={px_per_frame!r} must be a finite number > 0")
+        self.frames, self.px_per_frame = frames, float(px_per_frame)
+        self._window: deque[np.ndarray] = deque(maxlen=frames + 1)
+        self._stamps: deque[float | None] = deque(maxlen=frames + 1)
+        self.speed = float("inf")  # of the last full window
+
+    def reset(self) -> None:
+        self._window.clear()
+        self._stamps.clear()
+        self.speed = float("inf")
+
+    @property
+    def window(self) -> np.ndarray:
+        """The frames of the current window (k, 25, 3)."""
+        return np.stack(self._window)
+
+    def update(self, keypoints: np.ndarray | None, stamp: float | None = None) -> bool:
+        """Take the next frame (25, 2|3), None when unusable; True when the person stands still."""
+        if keypoints is None:
+            self.reset()
+            return False
+        self._window.append(np.asarray(keypoints, dtype=np.float64))
+        self._stamps.append(stamp)
+        if self.frames == 0:
+            return True
+        if len(self._window) <= self.frames:
+            return False
+        stamps = None if any(s is None for s in self._stamps) else np.array(self._stamps, dtype=np.float64)
+        self.speed = joint_speed(np.stack(self._window), stamps)
+        return self.speed < self.px_per_frame
+
+
+def still_windows(keypoints: np.ndarray, stamps: np.ndarray | None = None, usable: np.ndarray | None = None,
+                  frames: int = STILL_FRAMES, px_per_frame: float = STILL_PX_PER_FRAME) -> list[tuple[int, np.ndarray]]:
+    """Every run of still frames in a recording (n, 25, 3): (index of the frame that completed its
+    first window, standing pose of that window), in order. ``usable`` (n,) marks the frames with a
+    person in view (default: all)."""
+    gate = StillnessGate(frames, px_per_frame)
+    kp = np.asarray(keypoints, dtype=np.float64)
+    out: list[tuple[int, np.ndarray]] = []
+    was_still = False
+    for i in range(len(kp)):
+        ok = True if usable is None else bool(usable[i])
+        still = gate.update(kp[i] if ok else None, None if stamps is None else float(stamps[i]))
+        if still and not was_still:
+            out.append((i, standing_pose(gate.window)))
+        was_still = still
+    return out
+
+
+def still_mask(keypoints: np.ndarray, stamps: np.ndarray | None = None, frames: int = STILL_FRAMES,
+               px_per_frame: float = STILL_PX_PER_FRAME) -> np.ndarray:
+    """Frames (n,) inside some window of ``frames`` + 1 consecutive frames slower than ``px_per_frame``."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    n, k = len(kp), frames + 1
+    out = np.zeros(n, bool)
+    for i in range(max(n - k + 1, 0)):
+        window_stamps = None if stamps is None else np.asarray(stamps)[i:i + k]
+        if joint_speed(kp[i:i + k], window_stamps) < px_per_frame:
+            out[i:i + k] = True
+    return out
