@@ -1,9 +1,8 @@
-"""Issue 10 (item 8) and issue 12 targets on the real recordings: NOT collected by pytest.
+"""Issue 10 (item 8) and issue 12 targets on the real recordings, as checks that say what they found.
 
-The current feedback is known to fail on real people, so these checks are not in the suite. Each
-``check_*`` function runs the public ``coach`` command line on clips of ``tests/data/real/`` and
-returns a :class:`Result`; a test turns a target on by asserting ``check_x().passed`` once the
-new implementation meets it. ``python -m tests.real_targets`` prints every target's state.
+Each ``check_*`` function runs the public ``coach`` command line on clips of ``tests/data/real/``
+and returns a :class:`Result`; ``tests/test_real_recordings.py`` asserts the ones the clips can
+check. ``python -m tests.real_targets`` prints every target's state.
 
 Targets (from the issues), and the clips they use:
 

@@ -23,6 +23,7 @@ from adapters.openpose import read_sequence
 from adapters.pose_estimator import mediapipe_available
 from controller.cli import main
 from gwr.body25 import JOINTS, N_JOINTS
+from tests import real_targets
 from tests.real_data import ROOT, clip_names, every_other_frame, load
 from tests.real_targets import LEAD_IN, feedback
 
@@ -173,24 +174,40 @@ def test_coach_pose_on_the_shipped_video_gives_the_shipped_keypoints(tmp_path: P
     assert np.abs(fresh.keypoints[..., :2] - clip.keypoints[..., :2])[both].mean() < 1.0
 
 
-# ------------------------------------------------------------------ the current feedback on them
+# ------------------------------------------------------------------ issue 10's targets on them
+CLIPS_WITH_REPS = ("cdc_half_squat_home", "fitnessscape_back_squat_gym")
 
 
-SCENARIOS = [(name, case) for name in ("cdc_half_squat_home", "fitnessscape_back_squat_gym")
-             for case in ("own rep", "own rep after lead-in", "next rep after lead-in", "whole clip")]
+@pytest.mark.parametrize("name", CLIPS_WITH_REPS)
+def test_a_persons_own_rep_after_a_lead_in_flags_at_most_one_joint(name: str) -> None:
+    result = real_targets.check_own_rep_after_lead_in(name)
+    assert result.passed, result.detail
+    [rep] = result.data["reps"]
+    assert rep["tempo"] == pytest.approx(1.0, abs=0.05) and rep["too_fast"] is False
 
 
-@pytest.mark.parametrize(("name", "case"), SCENARIOS)
-def test_current_feedback_runs_on_the_real_clips_and_says_what_it_flags(name: str, case: str) -> None:
+@pytest.mark.parametrize("name", CLIPS_WITH_REPS)
+def test_the_same_persons_rep_twice_as_fast_is_reported_faster(name: str) -> None:
+    """Rep 2 at twice its speed (DERIVED: every second frame) against rep 1; at its own speed too."""
+    result = real_targets.check_faster_rep_reported_faster(name)
+    assert result.passed, result.detail
+    assert result.data["tempo_fast"] == pytest.approx(2 * result.data["tempo"], rel=0.1)
+
+
+@pytest.mark.parametrize("name", CLIPS_WITH_REPS)
+def test_every_complete_rep_of_a_real_recording_is_found_where_it_was_annotated(name: str) -> None:
+    result = real_targets.check_reps_counted(name)
+    assert result.passed, result.detail
     clip = load(name)
+    for (start, end), rep in zip(result.data["found"], clip.reps):
+        # the tracker's rep runs from leaving 10 % of the way to coming back within 10 % of standing
+        assert rep.start <= start <= rep.start + 0.15 * rep.n_frames
+        assert rep.end - 0.15 * rep.n_frames <= end <= rep.end + 2
+
+
+def test_the_scored_rep_is_the_reference_rep_itself_frame_for_frame() -> None:
+    clip = load("cdc_half_squat_home")
     reference = clip.rep_keypoints(1)
-    attempt = {"own rep": reference, "own rep after lead-in": clip.rep_keypoints(1, lead_in=LEAD_IN),
-               "next rep after lead-in": clip.rep_keypoints(2, lead_in=LEAD_IN),
-               "whole clip": clip.keypoints.copy()}[case]
-    result = feedback(reference, attempt)
-    assert len(result["frames"]) == len(attempt) and list(result["joints"]) == list(JOINTS)
-    assert set(result["flagged"]) <= set(JOINTS)
-    if case == "own rep":  # the reference rep itself, frame for frame: nothing is wrong
-        assert result["flagged"] == []
-    print(f"\n{name}, {case}: {len(result['flagged'])} joints flagged {result['flagged']}; "
-          f"reps: {json.dumps(result.get('reps'))}")
+    result = feedback(reference, reference)
+    assert result["flagged"] == [] and len(result["reps"]) == 1
+    assert len(result["frames"]) == len(reference) and list(result["joints"]) == list(JOINTS)

@@ -1,0 +1,140 @@
+"""The phase tracker on lifelike performances: what real people do that the paper's avatars did not.
+
+Each performance (sim.lifelike) comes with its truth: where each rep starts and ends, its tempo,
+the joints its error gets wrong. The targets are issue 10's: a correct squat with a lead-in,
+another tempo, a pause, three reps, 10-15 fps, wobble up to 2 px or standing 8 % farther flags
+nothing; per-joint accuracy >= 0.95 over them with the five errors, for the expert's body and for
+a new body with its baseline; too fast above 1.6 x, never for a correct rep.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gwr.body25 import JOINTS
+from gwr.filters import OneEuroFilter
+from gwr.phase import PhaseReference, PhaseTracker, _Observer, align, part_displacement
+from gwr.subnode import SubnodeGWR
+from sim.avatars import make_avatar
+from sim.dataset import generate
+from sim.lifelike import VARIANTS, Variant, perform
+from sim.motions import EXECUTIONS
+
+EXPERT = "01"
+NEW_BODY = make_avatar("new", 1.58, 27.0, leg_ratio=1.08, arm_ratio=0.9, shoulder_ratio=1.1, hip_ratio=1.15)
+TARGET_VARIANTS = ("lead_in", "tempo_0.8", "tempo_1.25", "pause_bottom", "three_reps", "fps_10", "fps_15",
+                   "wobble", "farther", "everything")
+VARIANT = {**VARIANTS, "farther": Variant("farther", lead_in_s=0.5, tail_s=0.5, scale=0.92)}
+
+
+@pytest.fixture(scope="module")
+def model() -> SubnodeGWR:
+    """The expert's noisy recording learnt; the new body enrolled from one noisy baseline."""
+    m = SubnodeGWR(random_state=0, learning_trigger="any_joint", selection="user").fit(
+        generate(EXPERT, "correct", jitter_px=1.0))
+    m.learn_user("new", generate(NEW_BODY, "correct", jitter_px=1.0, seed=1), force=True)
+    return m
+
+
+def verdict(model: SubnodeGWR, body, user, execution: str, variant: str) -> tuple[float, object, object]:
+    perf = perform(body, execution, VARIANT[variant], seed=3)
+    score = model.score(perf.keypoints, user=user, stamps=perf.stamps)
+    flagged = np.array([j in score.flagged for j in JOINTS])
+    accuracy = float(np.mean(flagged == perf.truth_red)) if score.too_fast == perf.too_fast else 0.0
+    return accuracy, score, perf
+
+
+@pytest.mark.parametrize("body, user", [(EXPERT, None), (NEW_BODY, "new")], ids=["expert", "new body"])
+def test_per_joint_accuracy_over_lifelike_performances_with_the_five_errors(model: SubnodeGWR, body,
+                                                                          user) -> None:
+    accuracies = {}
+    for variant in TARGET_VARIANTS:
+        for execution in EXECUTIONS:
+            accuracies[variant, execution], score, perf = verdict(model, body, user, execution, variant)
+            assert len(score.reps) == len(perf.reps), (variant, execution)
+            if execution == "correct":
+                assert score.flagged == [] and not score.too_fast, (variant, score.flagged)
+    assert np.mean(list(accuracies.values())) >= 0.95, {k: v for k, v in accuracies.items() if v < 1}
+
+
+@pytest.mark.parametrize("execution, group", [("legs", {"RKnee", "LKnee"}), ("arms", {"RWrist", "LWrist"})])
+def test_a_part_that_stays_at_standing_reads_as_its_error_not_as_still_standing(model: SubnodeGWR,
+                                                                              execution: str, group: set) -> None:
+    """Knees that do not bend (arms rising) are a legs error half-way down, and the rep is counted."""
+    accuracy, score, perf = verdict(model, EXPERT, None, execution, "three_reps")
+    assert len(score.reps) == 3
+    assert group <= set(score.flagged)
+    assert [r.tempo for r in score.reps] == pytest.approx(perf.tempos, rel=0.08)
+
+
+def test_tempo_is_the_experts_duration_over_the_reps_and_identical_reps_agree_within_5_percent(
+        model: SubnodeGWR) -> None:
+    perf = perform(EXPERT, "correct", Variant("same", lead_in_s=1.0, rest_s=1.0, tail_s=1.0, reps=3, fps=12.0))
+    tempos = [r.tempo for r in model.score(perf.keypoints, stamps=perf.stamps).reps]
+    assert len(tempos) == 3 and max(tempos) / min(tempos) <= 1.05
+    assert np.mean(tempos) == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize("tempo, fast", [(0.7, False), (1.0, False), (1.25, False), (1.4, False), (1.6, True),
+                                         (2.0, True)])
+def test_too_fast_above_the_threshold_only(model: SubnodeGWR, tempo: float, fast: bool) -> None:
+    perf = perform(EXPERT, "correct", Variant("t", lead_in_s=0.5, tail_s=0.5, tempo=tempo, fps=15.0))
+    (rep,) = model.score(perf.keypoints, stamps=perf.stamps).reps
+    assert rep.tempo == pytest.approx(tempo, rel=0.06)
+    assert rep.too_fast is fast
+
+
+def test_live_and_offline_tracking_agree_on_reps_and_tempo(model: SubnodeGWR) -> None:
+    perf = perform(EXPERT, "correct", VARIANTS["everything"], seed=4)
+    ref = PhaseReference(model.reference_poses(), model.exercise_fps())
+    tracker, filt = PhaseTracker(ref, perf.keypoints[0]), OneEuroFilter()
+    live, phases = [], []
+    for kp, t in zip(perf.keypoints, perf.stamps):
+        u = tracker.update(filt.update(kp, t), t)
+        phases.append(u.phase)
+        if u.finished:
+            live.append(u.rep)
+        if u.in_rep and len(phases) > 1 and phases[-2] > ref.leave_step:
+            assert u.phase >= phases[-2]  # never backward within a rep
+    offline = align(ref, perf.keypoints, perf.keypoints[0], perf.stamps)
+    assert len(live) == len(offline.reps) == 3
+    for a, b in zip(live, offline.reps):
+        assert a.tempo == pytest.approx(b.tempo, rel=0.1)
+        assert abs(a.start_frame - b.start_frame) <= 3 and abs(a.end_frame - b.end_frame) <= 3
+
+
+def test_a_rep_broken_off_half_way_is_not_counted(model: SubnodeGWR) -> None:
+    full = perform(EXPERT, "correct", Variant("x", lead_in_s=1.0, tail_s=1.0))
+    (start, end) = full.reps[0]
+    down = full.keypoints[: (start + end) // 3]  # down a third of the way, then back to standing
+    broken = np.concatenate((down, down[::-1], full.keypoints[:30]))
+    score = model.score(broken)
+    assert score.reps == [] and score.flagged == []
+
+
+def test_frames_without_a_person_and_a_dropped_frame_do_not_lose_the_rep(model: SubnodeGWR) -> None:
+    perf = perform(EXPERT, "correct", Variant("gaps", lead_in_s=1.0, tail_s=1.0, fps=15.0, dropped=2, missing=4))
+    kp = perf.keypoints.copy()
+    middle = (perf.reps[0][0] + perf.reps[0][1]) // 2
+    kp[middle:middle + 2] = 0.0  # nobody seen for two frames mid-rep
+    score = model.score(kp, stamps=perf.stamps)
+    assert len(score.reps) == 1 and score.flagged == []
+
+
+def test_the_live_displacement_is_the_batch_one() -> None:
+    E = generate(EXPERT, "correct")[..., :2]
+    perf = perform(EXPERT, "arms", VARIANTS["wobble"], seed=5)
+    obs = _Observer(PhaseReference(E), perf.keypoints[0], 1.0)
+    batch = part_displacement(perf.keypoints, perf.keypoints[0])
+    for k, expected in zip(perf.keypoints, batch):
+        disp, seen, _ = obs.displacement(k)
+        assert np.array_equal(seen, ~np.isnan(expected[:, 0]))
+        assert disp[seen] == pytest.approx(expected[seen], abs=1e-9)
+
+
+def test_a_trajectory_too_short_or_a_bad_frame_rate_is_refused() -> None:
+    E = generate(EXPERT, "correct")[..., :2]
+    with pytest.raises(ValueError, match="shape"):
+        PhaseReference(E[:1])
+    with pytest.raises(ValueError, match="fps"):
+        PhaseReference(E, fps=0.0)
