@@ -75,7 +75,6 @@ STEADY_OFFSET = 0.01  # fraction of the frame width (~5 px, ~4 cm at 3 m): stand
 PERSON_MIN_JOINTS = 13  # a positioning verdict on fewer visible joints is not a person (gwr.positioning)
 ISSUE_ORDER = tuple(GROUPS) + ("tempo",)
 PROGRESS_MIN_PX = 0.5  # a change of the mean joint error smaller than this is no progress either way
-D_LEARNING_PX = 15.0  # d_t,learning (gwr.params) when a selection event does not say it
 COUNTED_BY = ("remaining", "count")  # the number a phrase counts: the first of these it uses
 
 
@@ -128,22 +127,16 @@ class SessionRecord:
 
 
 def rep_verdict(event: Mapping[str, Any], index: int, issue_fraction: float) -> RepRecord:
-    """Judge one ``rep_done`` event: which joints and groups were an issue, and the dominant one."""
+    """One ``rep_done`` event as the session judges it: the joints red in at least
+    ``issue_fraction`` of the rep's frames and their groups are its issues; the dominant issue is
+    the service's (one rule, :mod:`gwr.verdict`), and always one of the issues."""
     joints = event.get("joints") or {}
     red_fraction = {name: float(j.get("red_fraction") or 0.0) for name, j in joints.items() if isinstance(j, Mapping)}
     flagged = [name for name in INDEX if red_fraction.get(name, 0.0) >= issue_fraction]
     issues = [g for g in GROUPS if any(j in flagged for j in GROUPS[g])]
-    service_dominant = event.get("dominant_issue")
-    if service_dominant == "tempo":
-        issues.append("tempo")
-    if service_dominant in issues:
-        dominant = service_dominant
-    elif issues:
-        def share(group: str) -> float:
-            return sum(red_fraction.get(j, 0.0) for j in GROUPS[group]) / len(GROUPS[group])
-        dominant = max(issues, key=share)
-    else:
-        dominant = None
+    dominant = event.get("dominant_issue")
+    if dominant is not None and dominant not in issues:
+        issues.append(dominant)
     errors = [j.get("mean_error_px") for j in joints.values() if isinstance(j, Mapping)]
     errors = [float(e) for e in errors if isinstance(e, (int, float))]
     return RepRecord(index=index, flagged=flagged, issues=issues, dominant=dominant,
@@ -417,17 +410,18 @@ class CoachSession:
             self.enqueue("positioned" if ok else "not_positioned")
 
     def _on_selection(self, payload: Mapping[str, Any]) -> None:
-        """A known user whose body no longer fits their subnodes: back to enrolment (once)."""
+        """A known user whose body no longer fits their subnodes: back to enrolment (once).
+
+        Whether it fits is the service's verdict (``learning_needed``, Algorithm 2's trigger as the
+        service applies it); the session has no rule of its own."""
         d = payload.get("first_frame_d_pose_px")
-        threshold = payload.get("d_learning_px")
-        threshold = float(threshold) if isinstance(threshold, (int, float)) else D_LEARNING_PX
-        learning = payload.get("learning_needed")
-        if not isinstance(learning, bool):
-            learning = isinstance(d, (int, float)) and float(d) > threshold
-        if not learning or self.needs_enrollment or self._body_checked or self.service_mode != "exercise":
+        if payload.get("learning_needed") is not True:
+            return
+        if self.needs_enrollment or self._body_checked or self.service_mode != "exercise":
             return
         self._body_checked = True
-        logger.info("%s: first-frame d_pose %s px above %.1f px: enrolling again", self.user, d, threshold)
+        logger.info("%s: the body no longer fits the stored subnodes (%s): enrolling again", self.user,
+                    payload.get("learning_rule") or f"first-frame d_pose {d} px")
         self.record.enrollment = {"reason": "body_changed", "first_frame_d_pose_px": d}
         self._enrolled = False
         self.enqueue("body_changed")
@@ -624,12 +618,13 @@ class CoachSession:
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> dict[str, Any]:
-        """Reps done, the main issue (most frequent over the reps) and the progress since the first rep."""
+        """Reps done, the main issue (the most frequent dominant issue over the reps) and the
+        progress since the first rep."""
         reps = self.record.reps
         counts: dict[str, int] = {}
         for r in reps:
-            for issue in r.issues:
-                counts[issue] = counts.get(issue, 0) + 1
+            if r.dominant is not None:
+                counts[r.dominant] = counts.get(r.dominant, 0) + 1
         main = max(counts, key=lambda i: (counts[i], -ISSUE_ORDER.index(i))) if counts else None
         first = reps[0].mean_error_px if reps else None
         last = reps[-1].mean_error_px if reps else None

@@ -5,6 +5,7 @@ import asyncio
 import dataclasses
 from typing import Any
 
+import numpy as np
 import pytest
 
 from adapters.memory_bus import InMemoryBus
@@ -14,6 +15,7 @@ from behaviours.loader import load_behaviour
 from controller.session import CoachSession, rep_verdict
 from gwr.body25 import GROUPS, JOINTS
 from gwr.messages import key
+from gwr.verdict import dominant_issue
 from sim.pepper import SimulatedPepper
 
 ROBOT = "r1"
@@ -41,11 +43,15 @@ class ScriptedService:
                   joints={"missing": []})
 
     def rep(self, n: int, red: dict[str, float] | None = None, tempo: float = 1.0) -> None:
+        """A rep_done as the service sends it; its dominant issue by the service's rule (gwr.verdict)."""
         red = red or {}
         joints = {name: {"mean_error_px": 8.0 if red.get(name) else 1.0, "red_fraction": red.get(name, 0.0)}
                   for name in JOINTS}
-        self.emit("rep_done", rep=n, tempo=tempo, joints=joints, flagged=[j for j, f in red.items() if f >= 0.1],
-                  dominant_issue=None)
+        flagged = np.array([red.get(name, 0.0) >= 0.1 for name in JOINTS])
+        frames = np.array([[red.get(name, 0.0) > k / 10 for name in JOINTS] for k in range(10)])
+        dominant, _ = dominant_issue(frames, flagged, tempo > 1.5)
+        self.emit("rep_done", rep=n, tempo=tempo, joints=joints, flagged=[JOINTS[j] for j in np.flatnonzero(flagged)],
+                  dominant_issue=dominant)
 
 
 ARMS = {j: 0.8 for j in GROUPS["arms"]}
@@ -174,12 +180,12 @@ def test_gestures_move_only_arm_joints():
 
 def test_farewell_summarises_reps_main_issue_and_progress():
     async def main():
-        async with Harness(reps=3, correct_after=1) as h:
+        async with Harness(reps=4, correct_after=1) as h:
             await h.positioned_in_exercise()
-            await h.reps(ARMS, LEGS | ARMS, None)
+            await h.reps(ARMS, LEGS | ARMS, ARMS, None)  # the knees' rep is a legs rep: the root cause
             await settle(h.session)
             s = h.session.record.summary
-            assert s["reps"] == 3 and s["main_issue"] == "arms" and s["main_issue_reps"] == 2
+            assert s["reps"] == 4 and s["main_issue"] == "arms" and s["main_issue_reps"] == 2
             assert s["first_rep_error_px"] > s["last_rep_error_px"] and s["progress_px"] > 0
             assert h.session.record.states[-2:] == ["session_farewell", "idle"]
             assert any(p["event"] == "summary" and p["main_issue"] == "arms" for p in h.published)
@@ -327,14 +333,14 @@ def test_a_known_user_whose_body_changed_enrolls_again_once():
     async def main():
         async with Harness(enrolled=True, reps=10) as h:
             await h.positioned_in_exercise()
-            h.service.emit("selected", user="ana", first_frame_d_pose_px=22.5, d_learning_px=15.0)
+            h.service.emit("selected", user="ana", first_frame_d_pose_px=22.5, learning_needed=True)
             await settle(h.session)
             assert h.session.machine.state == "session_enrollment" and h.session.needs_enrollment
             assert h.service.controls == ["start", "enroll"]
             h.service.emit("enrollment_done", profile_saved=True, triggered=True, first_frame_d_pose_px=22.5)
             await settle(h.session)
             assert h.session.machine.state == "session_exercise_rep" and not h.session.needs_enrollment
-            h.service.emit("selected", user="ana", first_frame_d_pose_px=30.0, d_learning_px=15.0)
+            h.service.emit("selected", user="ana", first_frame_d_pose_px=30.0, learning_needed=True)
             await settle(h.session)
             assert h.session.machine.state == "session_exercise_rep"  # once per session, no loop
             assert h.session.record.enrollment["profile_saved"] is True
@@ -345,8 +351,9 @@ def test_a_known_user_who_still_fits_is_not_enrolled_again():
     async def main():
         async with Harness(enrolled=True, reps=10) as h:
             await h.positioned_in_exercise()
-            h.service.emit("selected", user="ana", first_frame_d_pose_px=6.0, d_learning_px=15.0)
+            h.service.emit("selected", user="ana", first_frame_d_pose_px=6.0, learning_needed=False)
             h.service.emit("selected", user="ana", first_frame_d_pose_px=40.0, learning_needed=False)  # the service decides
+            h.service.emit("selected", user="ana", first_frame_d_pose_px=40.0)  # no verdict: no re-enrolment
             await settle(h.session)
             assert h.session.machine.state == "session_exercise_rep" and h.service.controls == ["start"]
     run(main())
