@@ -145,3 +145,53 @@ def test_bad_arguments_exit_2_with_one_line(folders, tmp_path: Path, capsys: pyt
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and what in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("flag, value", [("--fps", "0"), ("--fps", "-5"), ("--reference-fps", "nan"),
+                                         ("--baseline-fps", "0")])
+def test_a_frame_rate_that_is_not_positive_exits_2_with_one_line(folders, capsys: pytest.CaptureFixture[str],
+                                                                flag: str, value: str) -> None:
+    argv = ["feedback", "--reference", str(folders["reference"]), "--attempt", str(folders["arms"]), flag, value]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and flag in err and "Traceback" not in err
+
+
+def test_an_attempt_with_nobody_in_it_exits_2_naming_it(folders, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    empty = tmp_path / "empty"
+    write_sequence(empty, np.zeros((30, 25, 3)))
+    assert main(["feedback", "--reference", str(folders["reference"]), "--attempt", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "a person was found in 0 of 30 frames" in err
+
+
+def test_an_attempt_without_a_complete_rep_scores_nothing_and_says_why(folders, tmp_path: Path) -> None:
+    half = tmp_path / "half"
+    write_sequence(half, generate(EXPERT, "arms")[:45])  # down to the bottom, then the recording stops
+    result = feedback(tmp_path, "--reference", folders["reference"], "--attempt", half)
+    assert result["reps"] == [] and result["flagged"] == [] and "no complete rep" in result["reps_note"]
+
+
+def test_a_baseline_without_a_complete_rep_exits_2(folders, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    half = tmp_path / "half"
+    write_sequence(half, generate(OTHER_BODY, "correct")[:45])
+    argv = ["feedback", "--reference", str(folders["reference"]), "--attempt", str(folders["other_correct"]),
+            "--baseline", str(half)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--baseline" in err and "no complete rep" in err
+
+
+def test_several_reps_at_another_frame_rate_are_scored_rep_by_rep(folders, tmp_path: Path) -> None:
+    from sim.lifelike import Variant, perform
+    perf = perform(EXPERT, "correct", Variant("3 at 10 fps", lead_in_s=1.0, rest_s=1.0, tail_s=1.0, reps=3,
+                                              fps=10.0, tempo=(1.0, 1.7, 1.0)))
+    attempt = tmp_path / "attempt"
+    write_sequence(attempt, perf.keypoints)
+    result = feedback(tmp_path, "--reference", folders["reference"], "--attempt", attempt, "--fps", "10")
+    assert [r["too_fast"] for r in result["reps"]] == [False, True, False]
+    assert [r["tempo"] for r in result["reps"]] == pytest.approx([1.0, 1.7, 1.0], rel=0.06)
+    assert result["flagged"] == []
+    out = main(["feedback", "--reference", str(folders["reference"]), "--attempt", str(attempt), "--fps", "10"])
+    assert out == 0
