@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import FEET, LOWER_BODY, N_JOINTS
+from gwr.feedback import ANCHOR_SCALE_PX
 from gwr.params import GWRParams
 
 logger = logging.getLogger(__name__)
@@ -82,6 +83,12 @@ def joint_errors_torch(observed: np.ndarray, expected: np.ndarray, params: GWRPa
         few = w.sum(dim=1) < 2
         w = torch.where(few[:, None], m, w)
         w = w / w.sum(dim=1, keepdim=True).clamp(min=1.0)
+        centre = torch.einsum("nj,njc->nc", w, exp)
+        t = torch.einsum("nj,njc->nc", w, xy) - centre
+        # one Cauchy reweighting step, as gwr.feedback: a misplaced foot does not move the body
+        resid = xy - exp - t[:, None]
+        w = w / (1.0 + (resid * resid).sum(dim=2) / ANCHOR_SCALE_PX ** 2)
+        w = w / w.sum(dim=1, keepdim=True).clamp(min=1e-12)
         centre = torch.einsum("nj,njc->nc", w, exp)
         t = torch.einsum("nj,njc->nc", w, xy) - centre
         norm = t.norm(dim=1)
