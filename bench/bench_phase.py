@@ -32,14 +32,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gwr.body25 import JOINTS  # noqa: E402
 from gwr.feedback import body_scale, joint_errors, joint_thresholds, red_joints, sequence_roll  # noqa: E402
-from gwr.filters import OneEuroFilter, smooth_sequence  # noqa: E402
-from gwr.phase import PhaseReference, PhaseTracker, RepCounter, _Observer, _predict  # noqa: E402
+from gwr.filters import OneEuroFilter  # noqa: E402
+from gwr.parts import PartObserver  # noqa: E402
+from gwr.phase import PhaseReference, PhaseTracker  # noqa: E402
+from gwr.reps import RepCounter  # noqa: E402
 from gwr.scoring import frame_errors, prepare  # noqa: E402
 from gwr.subnode import SubnodeGWR  # noqa: E402
 from gwr.verdict import flagged_joints, too_fast  # noqa: E402
 from sim.avatars import make_avatar  # noqa: E402
 from sim.dataset import generate  # noqa: E402
-from sim.lifelike import VARIANTS, perform  # noqa: E402
+from sim.lifelike import perform  # noqa: E402
 from sim.motions import EXECUTIONS  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "phase.json"
@@ -50,7 +52,7 @@ METHODS = ("frame_locked", "greedy", "live", "offline")
 def greedy_path(ref: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, times: np.ndarray,
                 scale: float) -> np.ndarray:
     """Each frame the cheapest state within the forward band of the last (or back to the start)."""
-    obs = _Observer(ref, standing, scale)
+    obs = PartObserver(standing, scale, ref.part_range)
     state, out = 0, np.zeros(len(keypoints))
     start_states = ref._start_region
     for i, kp in enumerate(keypoints):

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gwr.phase import Alignment, RepSpan
+from gwr.phase import Alignment
+from gwr.reps import RepSpan
 
 EXTEND_S = 1.0
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gwr.body25 import FEET, INDEX, JOINTS, LOWER_BODY, N_JOINTS
+from gwr.body25 import FEET, INDEX, LOWER_BODY, N_JOINTS
 from gwr.params import GWRParams
 
 

@@ -44,57 +44,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gwr.body25 import FEET, INDEX, N_JOINTS
-from gwr.feedback import ANCHOR_SCALE_PX, body_height, feet_translation
+from gwr.body25 import N_JOINTS
+from gwr.feedback import body_height
+from gwr.parts import MEMBERS, PART, PartObserver, part_displacement
+from gwr.reps import RepCounter, RepSpan
 
 logger = logging.getLogger(__name__)
-
-# part -> (joint, the joints whose mean is its origin; none: the feet, found robustly)
-PHASE_PARTS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
-    "legs": tuple((j, ()) for j in ("MidHip", "RHip", "LHip", "RKnee", "LKnee")),
-    "trunk": tuple((j, ("MidHip",)) for j in ("Neck", "RShoulder", "LShoulder")),
-    "arms": (("RElbow", ("RShoulder",)), ("RWrist", ("RShoulder",)),
-             ("LElbow", ("LShoulder",)), ("LWrist", ("LShoulder",))),
-    "head": tuple((j, ("Neck",)) for j in ("Nose", "REye", "LEye", "REar", "LEar")),
-}
-_PAIRS = [(INDEX[j], [INDEX[a] for a in anchors], p) for p, (part, members) in enumerate(PHASE_PARTS.items())
-          for j, anchors in members]
-_JOINT = np.array([j for j, _, _ in _PAIRS])
-_ANCHOR = np.zeros((len(_PAIRS), N_JOINTS))
-for _row, (_, _anchors, _) in enumerate(_PAIRS):
-    if _anchors:
-        _ANCHOR[_row, _anchors] = 1.0 / len(_anchors)
-_ON_FEET = _ANCHOR.sum(axis=1) == 0
-_PART = np.array([p for _, _, p in _PAIRS])
-_MEMBERS = np.zeros((len(_PAIRS), len(PHASE_PARTS)))
-_MEMBERS[np.arange(len(_PAIRS)), _PART] = 1.0
-_ANCHOR_USED = _ANCHOR > 0
-_ANCHOR_COUNT = _ANCHOR_USED.sum(axis=1)
-_FEET_INDEX = np.array(FEET)
-
-
-def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
-    """Each phase joint's displacement (..., J, 2) px from the standing pose, in its parent's frame.
-
-    The legs are measured from the feet (where the feet moved, robustly: a misplaced ankle does
-    not move the hips), the trunk from the hips, the arms from their shoulder, the head from the
-    neck. NaN where the joint or its origin is missing.
-    """
-    poses = np.asarray(poses, dtype=np.float64)
-    standing = np.asarray(standing, dtype=np.float64)
-    flat = poses.reshape((-1,) + poses.shape[-2:])
-    xy = flat[..., :2]
-    present = flat[..., 2] > 0 if flat.shape[-1] == 3 else np.ones(flat.shape[:2], bool)
-    ref = np.broadcast_to(standing[:, :2], xy.shape)
-    feet = feet_translation(xy, present, ref)  # (n, 2)
-    anchor = np.einsum("jk,nkc->njc", _ANCHOR, xy)
-    anchor[:, _ON_FEET] = feet[:, None]
-    s_anchor = np.einsum("jk,kc->jc", _ANCHOR, standing[:, :2])
-    disp = (xy[:, _JOINT] - anchor) - (standing[_JOINT, :2] - s_anchor)
-    ok = present[:, _JOINT] & np.all(present[:, None, :] | ~_ANCHOR_USED, axis=-1)
-    disp = np.where(ok[..., None], disp, np.nan)
-    return disp.reshape(poses.shape[:-2] + disp.shape[-2:])
-
 
 SUPPORT = 1e-9  # states whose belief is below this share of the largest are not weighed
 
@@ -170,7 +125,7 @@ class PhaseReference:
         self.fps, self.n_steps = float(fps), len(self.expected)
         self.states = np.arange((self.n_steps - 1) * p.substeps + 1) / p.substeps
         self.displacement = part_displacement(interpolate(self.expected, self.states), self.expected[0])
-        moved = np.linalg.norm(self.displacement, axis=-1) @ _MEMBERS / _MEMBERS.sum(axis=0)  # (n_states, P)
+        moved = np.linalg.norm(self.displacement, axis=-1) @ MEMBERS / MEMBERS.sum(axis=0)  # (n_states, P)
         # a part that hardly moves in the exercise (the head, relative to the neck) tells nothing
         # about the phase, only its wobble: it is left out
         part_range = moved.max(axis=0)
@@ -184,7 +139,7 @@ class PhaseReference:
         # the way up is measured to the trajectory's last step: a recording rarely ends in exactly
         # the pose it started from (a step, the arms held a little differently)
         end = part_displacement(self.expected[-1:], self.expected[0])[0]
-        to_end = np.linalg.norm(self.displacement - end, axis=-1) @ _MEMBERS / _MEMBERS.sum(axis=0)
+        to_end = np.linalg.norm(self.displacement - end, axis=-1) @ MEMBERS / MEMBERS.sum(axis=0)
         d_end = to_end.mean(axis=1)
         self.start_step = self._crossing(d, p.leave_fraction, peak, down=True)
         self.leave_step = self._crossing(d, p.return_fraction, peak, down=True)
@@ -220,99 +175,13 @@ class PhaseReference:
         table = self.displacement if states is None else self.displacement[states]
         diff = table - displacement
         err = np.minimum(np.sqrt(np.einsum("sjc,sjc->sj", diff, diff)), self.params.cap_px)
-        count = seen @ _MEMBERS
+        count = seen @ MEMBERS
         weight = np.where((count > 0) & self.informative, np.maximum(departure, self.params.weight_floor), 0.0)
         total = weight.sum()
         if total <= 0:
             return np.zeros(len(table))
-        per_joint = (weight / (np.maximum(count, 1) * total))[_PART] * seen  # (J,): part weight over its joints
+        per_joint = (weight / (np.maximum(count, 1) * total))[PART] * seen  # (J,): part weight over its joints
         return err @ per_joint
-
-
-@dataclass
-class RepSpan:
-    """One completed rep: frames, crossing times and tempo."""
-
-    index: int  # 1-based
-    start_frame: int  # first frame past ``leave_step``
-    end_frame: int  # the frame that passed ``return_step``
-    start_s: float
-    end_s: float
-    tempo: float
-
-
-class RepCounter:
-    """Turns a stream of (phase, stamp) into rep starts and ends (module docstring)."""
-
-    def __init__(self, reference: PhaseReference) -> None:
-        self.ref = reference
-        self.reps = 0
-        self.in_rep = False
-        self.spans: list[RepSpan] = []
-        self._prev: tuple[float, float] | None = None
-        self._first_frame = -1
-        self._t_start = self._t_finish = math.nan
-
-    def _cross(self, level: float, phase: float, stamp: float) -> float:
-        """Time the phase passed ``level`` between the previous frame and this one."""
-        if self._prev is None:
-            return stamp
-        p0, t0 = self._prev
-        if p0 >= level or phase <= p0:
-            return stamp
-        return t0 + (level - p0) / (phase - p0) * (stamp - t0)
-
-    def update(self, phase: float, stamp: float, frame: int) -> tuple[bool, bool, bool]:
-        """(started, finished, aborted) for this frame."""
-        ref = self.ref
-        started = finished = aborted = False
-        if self._prev is not None and self._prev[0] >= ref.return_step and phase < self._prev[0]:
-            self._prev = (0.0, self._prev[1])  # wrapped to the start: the next rep begins from standing
-        if self.in_rep and phase <= ref.leave_step:
-            if self._prev is not None and self._prev[0] >= ref.finish_step:  # back at the start from the way up
-                finished = self._finish(*self._prev, frame - 1)
-            else:
-                self.in_rep, aborted = False, True
-                logger.debug("rep broken off at frame %d", frame)
-        if not self.in_rep:
-            if ref.leave_step < phase < ref.return_step and self._first_frame < 0:
-                self._first_frame = frame
-            if phase <= ref.leave_step:
-                self._first_frame = -1
-            if ref.start_step <= phase < ref.return_step and (self._prev is None or self._prev[0] < ref.start_step):
-                self.in_rep, started = True, True
-                self._t_start = self._cross(ref.start_step, phase, stamp)
-                if self._first_frame < 0:
-                    self._first_frame = frame
-        if self.in_rep:
-            if phase >= ref.finish_step and math.isnan(self._t_finish):
-                self._t_finish = self._cross(ref.finish_step, phase, stamp)
-            if phase >= ref.return_step:
-                finished = self._finish(phase, stamp, frame)
-        self._prev = (phase, stamp)
-        return started, finished, aborted
-
-    def _finish(self, phase: float, stamp: float, frame: int) -> bool:
-        """Close the rep in progress on ``frame``."""
-        if math.isnan(self._t_finish):
-            self._t_finish = stamp
-        self.reps += 1
-        duration = max(self._t_finish - self._t_start, 1e-6)
-        self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish,
-                                  self.ref.duration_s / duration))
-        self.in_rep = False
-        self._first_frame, self._t_finish = -1, math.nan
-        return True
-
-    def close(self, frame: int) -> bool:
-        """The recording ended: a rep past its way-up crossing (``finish_step``) counts as done."""
-        if self.in_rep and self._prev is not None and self._prev[0] >= self.ref.finish_step:
-            return self._finish(*self._prev, frame)
-        return False
-
-    @property
-    def tempo(self) -> float:
-        return self.spans[-1].tempo if self.spans else 0.0
 
 
 @dataclass
@@ -329,49 +198,6 @@ class PhaseUpdate:
     rep: RepSpan | None = None  # the rep this frame finished
 
 
-class _Observer:
-    """The person's part displacements from their own standing pose, in the trajectory's pixels.
-
-    :meth:`displacement` is :func:`part_displacement` for one pose, written out for the live
-    service's per-frame budget (the same numbers; ``test_phase`` holds them equal).
-    """
-
-    def __init__(self, reference: PhaseReference, standing: np.ndarray, scale: float) -> None:
-        self.ref = reference
-        self.scale = float(scale) if math.isfinite(scale) and scale > 0 else 1.0
-        st = np.asarray(standing, dtype=np.float64)
-        self.standing = st
-        self._st_xy = st[:, :2]
-        local = st[_JOINT, :2] - _ANCHOR @ st[:, :2]
-        self._st_local = np.where(_ON_FEET[:, None], st[_JOINT, :2], local)
-
-    def displacement(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(J, 2) displacement (0 where unseen), (J,) seen and (P,) departure (share of the part's
-        range) of one pose (25, 3)."""
-        kp = np.asarray(keypoints, dtype=np.float64)
-        xy = kp[:, :2]
-        present = kp[:, 2] > 0
-        feet = present[_FEET_INDEX]
-        if feet.sum() >= 2:
-            idx, w = _FEET_INDEX, feet.astype(np.float64)
-        else:  # fewer than two feet seen: every seen joint
-            idx, w = slice(None), present.astype(np.float64)
-        d = xy[idx] - self._st_xy[idx]
-        t = (w @ d) / max(w.sum(), 1.0)
-        r = d - t
-        w = w / (1.0 + np.einsum("jc,jc->j", r, r) / ANCHOR_SCALE_PX ** 2)
-        t = (w @ d) / max(w.sum(), 1e-12)
-        anchor = _ANCHOR @ xy
-        anchor[_ON_FEET] = t
-        disp = (xy[_JOINT] - anchor - self._st_local) / self.scale
-        seen = present[_JOINT] & ((_ANCHOR_USED @ present) >= _ANCHOR_COUNT)
-        disp[~seen] = 0.0
-        norm = np.sqrt(np.einsum("jc,jc->j", disp, disp))
-        count = seen @ _MEMBERS
-        moved = (norm * seen) @ _MEMBERS / np.maximum(count, 1)
-        return disp, seen, np.minimum(moved / self.ref.part_range, 1.0)
-
-
 class PhaseTracker:
     """Causal phase tracking of one person along one trajectory (module docstring).
 
@@ -386,7 +212,7 @@ class PhaseTracker:
 
     def __init__(self, reference: PhaseReference, standing: np.ndarray, scale: float = 1.0) -> None:
         self.ref = reference
-        self.observer = _Observer(reference, standing, scale)
+        self.observer = PartObserver(standing, scale, reference.part_range)
         self.counter = RepCounter(reference)
         self.frame = -1
         self.phase = 0.0
@@ -477,7 +303,7 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     n, ns = len(kp), ref.n_states
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
-    observer = _Observer(ref, standing, scale)
+    observer = PartObserver(standing, scale, ref.part_range)
     costs = np.empty((n, ns))
     for i in range(n):
         costs[i] = ref.cost(*observer.displacement(kp[i]))

@@ -13,7 +13,8 @@ import pytest
 
 from gwr.body25 import JOINTS
 from gwr.filters import OneEuroFilter
-from gwr.phase import PhaseReference, PhaseTracker, _Observer, align, part_displacement
+from gwr.parts import PartObserver, part_displacement
+from gwr.phase import PhaseReference, PhaseTracker, align
 from gwr.subnode import SubnodeGWR
 from sim.avatars import make_avatar
 from sim.dataset import generate
@@ -124,7 +125,7 @@ def test_frames_without_a_person_and_a_dropped_frame_do_not_lose_the_rep(model: 
 def test_the_live_displacement_is_the_batch_one() -> None:
     E = generate(EXPERT, "correct")[..., :2]
     perf = perform(EXPERT, "arms", VARIANTS["wobble"], seed=5)
-    obs = _Observer(PhaseReference(E), perf.keypoints[0], 1.0)
+    obs = PartObserver(perf.keypoints[0], 1.0, PhaseReference(E).part_range)
     batch = part_displacement(perf.keypoints, perf.keypoints[0])
     for k, expected in zip(perf.keypoints, batch):
         disp, seen, _ = obs.displacement(k)
