@@ -35,7 +35,8 @@ Events (``<prefix>/<robot>/events``, ``{"event": name, ...}``):
   ``mode``, ``seq`` (of the selection frame), ``first_frame_d_pose_px`` (mean joint error of the
   choice on that frame), ``max_joint_px``, ``learning_needed`` (Algorithm 2's trigger,
   :func:`gwr.subnode.learning_needed`: an enrolled user whose body changed should ``enroll``
-  again), ``learning_rule`` (the rule that decided, in words) and ``scale``;
+  again; for a user on their own subnodes a joint must be ``OWN_BODY_JOINT_FACTOR`` × ``d_t,pose``
+  off, not just ``d_t,pose``), ``learning_rule`` (the rule that decided, in words) and ``scale``;
 - ``rep_done`` per rep (``exercise``), ``enrollment_done`` (``enroll``), ``positioning``
   (``idle``), ``person_lost``.
 
@@ -97,6 +98,7 @@ logger = logging.getLogger(__name__)
 LOST_AFTER_S = 1.0
 POSITIONING_PERIOD_S = 0.4  # 2.5 Hz, above the contract's 2 Hz with a timer's slack
 CONTROL_TIMEOUT_S = 5.0
+OWN_BODY_JOINT_FACTOR = 2.0  # a user on their own subnodes is learnt again when a joint is this × d_t,pose off
 Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
 
 
@@ -404,7 +406,9 @@ class FeedbackService:
         st.still.reset()  # after a person_lost, they must stand still again
         chosen = self.model.select(window, st.exercise, st.user or None)
         st.begin(chosen, self._followed(st.exercise, chosen.user, chosen.expected), window, self.params)
-        needed, reason = learning_needed(chosen, self.params, self.model.learning_trigger)
+        own = bool(st.user) and chosen.user == st.user  # their body may have changed: a wider margin
+        needed, reason = learning_needed(chosen, self.params, self.model.learning_trigger,
+                                         joint_px=OWN_BODY_JOINT_FACTOR * self.params.d_pose_px if own else None)
         logger.info("%s: following %s for %s (%s)", st.robot, chosen.user or "the parent trajectory",
                     st.exercise, reason)
         self._emit(st, "selected", {

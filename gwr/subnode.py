@@ -60,21 +60,25 @@ class Selection:
     worst_joint: str | None = None  # the joint with that error
 
 
-def learning_needed(chosen: Selection, params: GWRParams, trigger: str) -> tuple[bool, str]:
+def learning_needed(chosen: Selection, params: GWRParams, trigger: str,
+                    joint_px: float | None = None) -> tuple[bool, str]:
     """Algorithm 2's trigger on a selection, and the rule that decided, in words.
 
     ``"mean"`` is the paper's test, mean first-frame ``d_pose`` above ``d_t,learning``;
     ``"any_joint"`` also learns when a joint of the first frame would be drawn red (above
     ``d_t,pose``): a body that differs by less than ``d_t,learning`` on average can still differ by
     more than ``d_t,pose`` at a joint and would then be corrected for its own proportions.
+    ``joint_px`` replaces ``d_t,pose`` in that rule (the service asks twice it of a user followed on
+    their own subnodes: a joint a few pixels off is how a real person stands another day).
     """
     mean, worst = chosen.d_pose_px, chosen.max_joint_px
+    limit = params.d_pose_px if joint_px is None else joint_px
     if mean > params.d_learning_px:
         return True, f"mean first-frame d_pose {mean:.1f} px > d_t,learning {params.d_learning_px:g} px"
-    if trigger == "any_joint" and worst > params.d_pose_px:
-        return True, (f"{chosen.worst_joint} {worst:.1f} px > d_t,pose {params.d_pose_px:g} px on the first "
-                      f"frame (any_joint rule; mean {mean:.1f} px)")
-    rule = f"every joint within d_t,pose {params.d_pose_px:g} px" if trigger == "any_joint" else "mean rule"
+    if trigger == "any_joint" and worst > limit:
+        return True, (f"{chosen.worst_joint} {worst:.1f} px > {limit:g} px on the first frame "
+                      f"(any_joint rule; mean {mean:.1f} px)")
+    rule = f"every joint within {limit:g} px" if trigger == "any_joint" else "mean rule"
     return False, f"mean first-frame d_pose {mean:.1f} px <= d_t,learning {params.d_learning_px:g} px ({rule})"
 
 

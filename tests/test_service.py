@@ -261,6 +261,20 @@ def test_selected_event_says_when_a_known_user_s_body_no_longer_fits(r1: Robot) 
     assert "any_joint" in changed["learning_rule"] and changed["first_frame_d_pose_px"] > 2.0
 
 
+def test_a_known_user_standing_a_little_differently_is_not_enrolled_again(r1: Robot) -> None:
+    """One joint 7 px off (a hand held otherwise) is how a person stands another day, not a new body."""
+    r1.control(cmd="enroll", user="eve")
+    r1.send(performance(OTHER, "correct", 1))
+    r1.events.clear()
+    r1.control(cmd="start", user="eve")
+    today = generate(OTHER, "correct")[:10].copy()
+    today[:, INDEX["RWrist"], 0] += 7.0
+    r1.send(today)
+    (selected,) = r1.named("selected")
+    assert selected["followed"] == "eve" and selected["learning_needed"] is False
+    assert selected["max_joint_px"] > 5.0
+
+
 def test_stillness_gate_waits_for_consecutive_still_usable_frames() -> None:
     still = generate("01", "correct")[0]
     gate = StillnessGate(frames=3, px_per_frame=1.5)
