@@ -1,12 +1,15 @@
 """Persistence of trained networks and user profiles: ``.npz`` arrays + JSON metadata, no pickle.
 
 One file holds both: the arrays, and a ``__meta__`` member with the JSON metadata (format name,
-format version, class, parameters, exercise and user names). Files are written atomically (temp
-file in the same folder, fsync, rename, fsync of the folder), so a crash leaves the old or the new
-file, never a torn one; a temp file left by a killed writer is never read (it does not end in
-``.npz``) and is removed by a later save of the same file. Loading never unpickles
-(``allow_pickle=False``). A file that cannot be used is never overwritten: :func:`quarantine` moves
-it aside (``<name>.corrupt-<UTC time>`` or ``<name>.newer-<UTC time>``) with a warning, and
+format version, class, parameters, exercise and user names). Model format versions: 1, the first;
+2 adds ``fps`` (per exercise, the frame rate it was recorded at) and times (``at``) on the
+entries of the history; a version-1 model still loads (its exercises without a stored frame
+rate). Files are written atomically (temp file in the same folder, fsync, rename, fsync of the
+folder), so a crash leaves the old or the new file, never a torn one; a temp file left by a
+killed writer is never read (it does not end in ``.npz``) and is removed by a later save of the
+same file. Loading never unpickles (``allow_pickle=False``). Profiles are personal data: written
+``0600`` in a ``0700`` folder. A file that cannot be used is never overwritten: :func:`quarantine`
+moves it aside (``<name>.corrupt-<UTC time>`` or ``<name>.newer-<UTC time>``) with a warning, and
 :func:`save_profile` does so itself before replacing a profile it could not have read.
 """
 from __future__ import annotations
@@ -18,21 +21,23 @@ import os
 import tempfile
 import time
 import zipfile
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gwr.clock import file_stamp
 from gwr.episodic import EpisodicGWR
 from gwr.gamma import GammaGWR
 from gwr.network import GrowingNetwork
 from gwr.params import GWRParams
-from gwr.subnode import DEFAULT_FPS, SubnodeGWR, SubnodeSet, check_user_id
+from gwr.subnode import SubnodeGWR, SubnodeSet, check_fps, check_user_id
 
 MODEL_FORMAT = "pepper-coach/gwr-model"
 PROFILE_FORMAT = "pepper-coach/user-profile"
-FORMAT_VERSION = 1
+MODEL_VERSION = 2
+PROFILE_VERSION = 1
+PRIVATE_FILE, PRIVATE_DIR = 0o600, 0o700
 CLASSES: dict[str, type[GrowingNetwork]] = {c.__name__: c for c in (SubnodeGWR, GammaGWR, EpisodicGWR)}
 _STATE = ("_nodes", "habituation_", "alive_", "edges_", "pinned_", "frozen_")
 STALE_TMP_S = 60.0
@@ -55,14 +60,16 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` so that readers see the old or the new content, never a mix."""
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, mode: int | None = None) -> Path:
+    """Write ``data`` to ``path`` so that readers see the old or the new content, never a mix.
+
+    ``mode``: the file's permissions (default: the usual ``0666`` less the umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_temps(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a saved file gets the usual mode
+        os.fchmod(fd, 0o666 & ~_umask() if mode is None else mode)  # mkstemp makes 0600
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -74,6 +81,16 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def private_dir(folder: str | os.PathLike[str]) -> Path:
+    """``folder`` created if missing and made ``0700`` (it holds personal data; its file names
+    are user ids)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if folder.stat().st_mode & 0o777 != PRIVATE_DIR:
+        os.chmod(folder, PRIVATE_DIR)
+    return folder
 
 
 def _remove_stale_temps(path: Path) -> None:
@@ -98,7 +115,7 @@ def quarantine(path: str | os.PathLike[str], reason: str | Exception) -> Path:
     """
     path = Path(path)
     kind = "newer" if isinstance(reason, NewerFormatError) else "corrupt"
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+    stamp = file_stamp()
     target = path.with_name(f"{path.name}.{kind}-{stamp}")
     n = 1
     while target.exists():  # never replace an earlier quarantined file
@@ -125,7 +142,7 @@ def _pack(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def _unpack(path: Path, fmt: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def _unpack(path: Path, fmt: str, newest: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     try:
         loaded = np.load(path, allow_pickle=False)
         if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy array
@@ -135,7 +152,8 @@ def _unpack(path: Path, fmt: str) -> tuple[dict[str, Any], dict[str, np.ndarray]
     except FileNotFoundError:
         raise StoreError(f"{path}: no such file") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise StoreError(f"{path}: not a readable .npz file ({exc})") from None
+        why = "neither a zip of arrays nor an array; pickled data is never loaded" if "pickle" in str(exc) else exc
+        raise StoreError(f"{path}: not a readable .npz file ({why})") from None
     if "__meta__" not in arrays:
         raise StoreError(f"{path}: no metadata (not written by pepper-coach)")
     try:
@@ -147,8 +165,8 @@ def _unpack(path: Path, fmt: str) -> tuple[dict[str, Any], dict[str, np.ndarray]
     version = meta.get("version")
     if not isinstance(version, int):
         raise StoreError(f"{path}: format version missing")
-    if version > FORMAT_VERSION:
-        raise NewerFormatError(f"{path}: format version {version} is newer than this program's ({FORMAT_VERSION})")
+    if version > newest:
+        raise NewerFormatError(f"{path}: format version {version} is newer than this program's ({newest})")
     return meta, arrays
 
 
@@ -164,7 +182,7 @@ def save_model(model: GrowingNetwork, path: str | os.PathLike[str]) -> Path:
     model._check_fitted()
     arrays = {name: getattr(model, name) for name in _STATE}
     meta: dict[str, Any] = {
-        "format": MODEL_FORMAT, "version": FORMAT_VERSION, "class": type(model).__name__,
+        "format": MODEL_FORMAT, "version": MODEL_VERSION, "class": type(model).__name__,
         "params": model.params_.to_dict(), "random_state": model.random_state,
         "n_insertions": model.n_insertions_, "high": model._high,
     }
@@ -174,7 +192,7 @@ def save_model(model: GrowingNetwork, path: str | os.PathLike[str]) -> Path:
         meta["options"] = {"selection": model.selection, "selection_window": model.selection_window,
                            "learning_trigger": model.learning_trigger}
         meta["exercises"] = list(model.trajectories_)
-        meta["fps"] = {n: model.fps_.get(n, DEFAULT_FPS) for n in model.trajectories_}
+        meta["fps"] = dict(model.fps_)  # only the frame rates known: a format-1 model's stay unknown
         meta["history"] = model.history_
         for i, traj in enumerate(model.trajectories_.values()):
             arrays[f"trajectory_{i}"] = traj
@@ -201,9 +219,14 @@ def _consistent(path: Path, build: Any, *args: Any) -> Any:
 
 def load_model(path: str | os.PathLike[str]) -> GrowingNetwork:
     """Load a network saved by :func:`save_model`."""
+    return read_model(path)[0]
+
+
+def read_model(path: str | os.PathLike[str]) -> tuple[GrowingNetwork, dict[str, Any]]:
+    """A network saved by :func:`save_model` and the file's metadata (``format``, ``version``, ...)."""
     path = Path(path)
-    meta, arrays = _unpack(path, MODEL_FORMAT)
-    return _consistent(path, _build_model, path, meta, arrays)
+    meta, arrays = _unpack(path, MODEL_FORMAT, MODEL_VERSION)
+    return _consistent(path, _build_model, path, meta, arrays), meta
 
 
 def _build_model(path: Path, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> GrowingNetwork:
@@ -228,21 +251,41 @@ def _build_model(path: Path, meta: dict[str, Any], arrays: dict[str, np.ndarray]
         model.links_ = _need(path, arrays, "links_").copy()
     if isinstance(model, SubnodeGWR):
         names = meta.get("exercises", [])
+        if (not isinstance(names, list) or not all(isinstance(n, str) and n for n in names)
+                or len(set(names)) != len(names)):
+            raise StoreError(f"{path}: 'exercises' is not a list of distinct names")
         model.trajectories_ = {n: _need(path, arrays, f"trajectory_{i}").astype(np.int64)
                                for i, n in enumerate(names)}
         for n, traj in model.trajectories_.items():
             if traj.size and (traj.min() < 0 or traj.max() >= cap or not model.alive_[traj].all()):
                 raise StoreError(f"{path}: trajectory {n!r} points at nodes that do not exist")
-        fps = meta.get("fps", {})
-        model.fps_ = {n: float(fps.get(n, DEFAULT_FPS)) for n in names}
+        model.fps_ = _fps(path, meta.get("fps", {}), names)
         model.subnodes_ = {n: {} for n in names}
         for i, entry in enumerate(meta.get("subnodes", [])):
             user, exercise = entry["user"], entry["exercise"]
             model.subnodes_.setdefault(exercise, {})[user] = SubnodeSet(
                 user, exercise, _need(path, arrays, f"subnodes_{i}_w").copy(),
                 _need(path, arrays, f"subnodes_{i}_c").copy())
-        model.history_ = list(meta.get("history", []))
+        history = meta.get("history", [])
+        if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+            raise StoreError(f"{path}: 'history' is not a list of records")
+        model.history_ = list(history)
     return model
+
+
+def _fps(path: Path, fps: Any, exercises: list[str]) -> dict[str, float]:
+    """The stored frame rates, each of a stored exercise (a version-1 file may have none)."""
+    if not isinstance(fps, dict):
+        raise StoreError(f"{path}: 'fps' is not a mapping of exercise to frame rate")
+    out = {}
+    for name, value in fps.items():
+        if name not in exercises:
+            raise StoreError(f"{path}: 'fps' names {name!r}, which is not one of its exercises")
+        try:
+            out[name] = check_fps(value)
+        except ValueError as exc:
+            raise StoreError(f"{path}: frame rate of {name!r}: {exc}") from None
+    return out
 
 
 # ------------------------------------------------------------------------- profiles
@@ -250,7 +293,7 @@ def save_profile(path: str | os.PathLike[str], user: str, subnodes: list[Subnode
                  history: list[dict[str, Any]] | None = None) -> Path:
     """One user's subnodes (all exercises) and session history, in a file of its own."""
     check_user_id(user)
-    meta: dict[str, Any] = {"format": PROFILE_FORMAT, "version": FORMAT_VERSION, "user": user,
+    meta: dict[str, Any] = {"format": PROFILE_FORMAT, "version": PROFILE_VERSION, "user": user,
                             "exercises": [s.exercise for s in subnodes], "history": history or []}
     arrays: dict[str, np.ndarray] = {}
     for i, s in enumerate(subnodes):
@@ -258,18 +301,19 @@ def save_profile(path: str | os.PathLike[str], user: str, subnodes: list[Subnode
         arrays[f"c_{i}"] = s.contexts
     data = _pack(meta, arrays)
     path = Path(path)
+    private_dir(path.parent)
     if path.exists():  # never replace a file this program could not read without a trace
         try:
             load_profile(path)
         except StoreError as exc:
             quarantine(path, exc)
-    return atomic_write_bytes(path, data)
+    return atomic_write_bytes(path, data, mode=PRIVATE_FILE)
 
 
 def load_profile(path: str | os.PathLike[str]) -> tuple[str, list[SubnodeSet], list[dict[str, Any]]]:
     """``(user, subnode sets, history)`` from a profile file."""
     path = Path(path)
-    meta, arrays = _unpack(path, PROFILE_FORMAT)
+    meta, arrays = _unpack(path, PROFILE_FORMAT, PROFILE_VERSION)
     return _consistent(path, _build_profile, path, meta, arrays)
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import JOINTS
+from gwr.clock import utc_now
 from gwr.enrolment import best_rep, steps_from_rep
 from gwr.feedback import body_scale, joint_errors, mean_error, rescale
 from gwr.filters import smooth_sequence
@@ -21,9 +23,11 @@ from gwr.scoring import SequenceScore, prepare, score_performance
 logger = logging.getLogger(__name__)
 
 USER_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+EXERCISE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 SELECTIONS = ("first_frame", "user", "window")
 TRIGGERS = ("mean", "any_joint")
-DEFAULT_FPS = 30.0
+DEFAULT_FPS = 30.0  # also the frame rate of an exercise loaded from a file that did not store it
+MAX_FPS = 1000.0
 
 
 def check_user_id(user: str) -> str:
@@ -32,6 +36,21 @@ def check_user_id(user: str) -> str:
         raise ValueError(f"user id {user!r} must be 1-64 letters, digits, '_', '.' or '-' "
                          "and start with a letter or digit")
     return user
+
+
+def check_exercise(name: str) -> str:
+    """Exercise names are plain identifiers: a letter, then letters, digits or ``_``, at most 64."""
+    if not isinstance(name, str) or not EXERCISE_NAME.match(name):
+        raise ValueError(f"exercise name {name!r} must be a plain identifier: a letter, then letters, "
+                         "digits or '_' (at most 64)")
+    return name
+
+
+def check_fps(fps: float) -> float:
+    """A recording's frame rate: a finite number in (0, 1000]."""
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or not 0 < fps <= MAX_FPS:
+        raise ValueError(f"fps={fps!r} must be a number in (0, {MAX_FPS:g}]")
+    return float(fps)
 
 
 @dataclass
@@ -116,8 +135,14 @@ class SubnodeGWR(GrowingNetwork):
         ``P_e``: per exercise, the BMUs of the last training epoch, in order (Eq. store_exercise).
     subnodes_ : dict of str to dict of str to SubnodeSet
         Per exercise, per user id, that user's subnodes.
+    fps_ : dict of str to float
+        Per exercise, the frame rate its performance was recorded at (absent for exercises loaded
+        from a file that did not store it: :meth:`exercise_fps` then gives ``DEFAULT_FPS``).
     history_ : list of dict
-        What was learned when (enrolments), saved with the model.
+        What was learned when, saved with the model: ``{"event": "exercise", "exercise", "steps",
+        "fps", "at"}`` per exercise learnt and ``{"event": "enrolled", "user", "exercise",
+        "triggered", "first_frame_d_pose_px", "frames", "at"}`` per baseline (``at``: ISO 8601
+        UTC; entries of older files may lack ``event`` and ``at``).
     """
 
     default_n_contexts = 1
@@ -134,6 +159,8 @@ class SubnodeGWR(GrowingNetwork):
     def fit(self, X: Any, exercise: str = "squat", *, fps: float = DEFAULT_FPS) -> "SubnodeGWR":
         """Learn the expert's performance ``X`` (n_frames, 25, 2|3) of ``exercise`` (Algorithm 1),
         recorded at ``fps`` frames a second (the trajectory's clock for tempo)."""
+        check_exercise(exercise)
+        check_fps(fps)
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection={self.selection!r} must be one of {', '.join(SELECTIONS)}")
         if self.learning_trigger not in TRIGGERS:
@@ -142,7 +169,6 @@ class SubnodeGWR(GrowingNetwork):
         self.subnodes_: dict[str, dict[str, SubnodeSet]] = {}
         self.history_: list[dict[str, Any]] = []
         self.fps_: dict[str, float] = {}
-        _check_fps(fps)
         super().fit(self._prepared(X, fps))
         self._store_exercise(exercise, fps)
         return self
@@ -151,12 +177,14 @@ class SubnodeGWR(GrowingNetwork):
         """Learn a further exercise on the same network without moving the earlier ones.
 
         The nodes of stored trajectories are frozen (no weight updates) and pinned (never pruned),
-        so earlier exercises replay exactly as before; new nodes grow for the new movement.
+        so earlier exercises replay exactly as before; new nodes grow for the new movement. Users'
+        subnodes of the earlier exercises are kept; users enrol in the new one on their own.
         """
         self._check_fitted()
+        check_exercise(exercise)
+        check_fps(fps)
         if exercise in self.trajectories_:
             raise ValueError(f"exercise {exercise!r} is already learned")
-        _check_fps(fps)
         self.frozen_ |= self.pinned_
         F = self.to_features(as_poses(self._prepared(X, fps)))
         self.last_epoch_bmus_ = np.array(self._train(F, self.params_.n_epochs), dtype=np.int64)
@@ -175,8 +203,6 @@ class SubnodeGWR(GrowingNetwork):
 
     def _store_exercise(self, exercise: str, fps: float) -> None:
         """Eq. (store_exercise): ``e_i`` = the BMUs of the last epoch; their nodes stay pinned."""
-        if not isinstance(exercise, str) or not exercise:
-            raise ValueError("exercise must be a non-empty name")
         self.fps_[exercise] = float(fps)
         traj = self.last_epoch_bmus_.copy()
         self.pinned_[:] = False
@@ -184,6 +210,8 @@ class SubnodeGWR(GrowingNetwork):
         for t in self.trajectories_.values():
             self.pinned_[t] = True
         self.subnodes_.setdefault(exercise, {})
+        self.history_.append({"event": "exercise", "exercise": exercise, "steps": int(len(traj)),
+                              "fps": float(fps), "at": utc_now()})
 
     # --------------------------------------------------------------- expectations
     @property
@@ -289,15 +317,24 @@ class SubnodeGWR(GrowingNetwork):
             self.subnodes_[exercise][user] = SubnodeSet(
                 user=user, exercise=exercise, weights=self.to_features(poses),
                 contexts=self.contexts_[traj].copy())
-        self.history_.append({"user": user, "exercise": exercise, "triggered": bool(triggered),
-                              "first_frame_d_pose_px": chosen.d_pose_px, "frames": int(len(rec.keypoints))})
+        self.history_.append({"event": "enrolled", "user": user, "exercise": exercise,
+                              "triggered": bool(triggered), "first_frame_d_pose_px": chosen.d_pose_px,
+                              "frames": int(len(rec.keypoints)), "at": utc_now()})
         logger.info("user %s on %s: %s: subnodes %s", user, exercise, reason,
                     "created" if triggered else "not needed")
         return LearningResult(bool(triggered), chosen.d_pose_px, chosen.user)
 
-    def forget_user(self, user: str) -> None:
+    def forget_user(self, user: str) -> bool:
+        """Remove ``user``'s subnodes of every exercise and their entries in ``history_``.
+
+        Returns whether the model held anything of theirs."""
+        held = any(user in per for per in self.subnodes_.values())
         for per in self.subnodes_.values():
             per.pop(user, None)
+        kept = [h for h in self.history_ if h.get("user") != user]
+        held = held or len(kept) != len(self.history_)
+        self.history_ = kept
+        return held
 
     # ------------------------------------------------------------------ scoring
     def score(self, X_attempt: Any, exercise: str = "squat", user: str | None = None, *,
@@ -308,7 +345,3 @@ class SubnodeGWR(GrowingNetwork):
         return score_performance(self, X_attempt, exercise, user, stamps=stamps, fps=fps,
                                  flag_fraction=flag_fraction)
 
-
-def _check_fps(fps: float) -> None:
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
-        raise ValueError(f"fps={fps!r} must be a number > 0")

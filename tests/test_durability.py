@@ -21,7 +21,8 @@ from adapters.memory_bus import InMemoryBus
 from controller.cli import main as coach
 from gwr.service import FeedbackService
 from gwr.store import (
-    FORMAT_VERSION,
+    MODEL_VERSION,
+    PROFILE_VERSION,
     STALE_TMP_S,
     StoreError,
     load_model,
@@ -145,7 +146,7 @@ def test_quarantine_moves_a_bad_file_aside_keeping_its_bytes_and_says_why(
         tmp_path: Path, caplog: pytest.LogCaptureFixture, kind: str) -> None:
     path = save_profile(tmp_path / "ana.npz", "ana", subnodes("ana", 1.0))
     if kind == "newer":
-        rewrite_meta(path, version=FORMAT_VERSION + 1)
+        rewrite_meta(path, version=PROFILE_VERSION + 1)
     else:
         path.write_bytes(path.read_bytes()[:-40])
     content = path.read_bytes()
@@ -164,7 +165,7 @@ def test_quarantine_moves_a_bad_file_aside_keeping_its_bytes_and_says_why(
 def test_saving_over_an_unreadable_profile_keeps_it_beside_the_new_one(tmp_path: Path, kind: str) -> None:
     path = save_profile(tmp_path / "ana.npz", "ana", subnodes("ana", 1.0))
     if kind == "newer":
-        rewrite_meta(path, version=FORMAT_VERSION + 1)
+        rewrite_meta(path, version=PROFILE_VERSION + 1)
     else:
         path.write_bytes(b"\x00garbage" * 10)
     bad = path.read_bytes()
@@ -218,7 +219,7 @@ def test_a_bad_profile_is_moved_aside_and_the_user_starts_as_new(
     if damage == "truncated":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     elif damage == "newer":
-        rewrite_meta(path, version=FORMAT_VERSION + 1)
+        rewrite_meta(path, version=PROFILE_VERSION + 1)
     elif damage == "garbage":
         path.write_bytes(os.urandom(500))
     bad = path.read_bytes()
@@ -252,7 +253,7 @@ def test_serve_with_a_bad_model_says_so_in_one_line_and_leaves_the_file_alone(
     elif damage != "missing":
         path.write_bytes(model_file.read_bytes())
         if damage == "newer":
-            rewrite_meta(path, version=FORMAT_VERSION + 1)
+            rewrite_meta(path, version=MODEL_VERSION + 1)
         else:
             path.write_bytes(path.read_bytes()[:1000])
     before = path.read_bytes() if path.exists() else None

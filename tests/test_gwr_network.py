@@ -301,7 +301,7 @@ def test_trajectory_nodes_stay_alive_and_keep_their_slots(squat: np.ndarray) -> 
     err = np.linalg.norm(net.reference_poses() - squat[..., :2], axis=2)
     assert err.mean() < 2.0
     before = net.weights_[traj].copy()
-    net.add_exercise(squat[::-1].copy(), "reverse squat")
+    net.add_exercise(squat[::-1].copy(), "reverse_squat")
     assert net.alive_[traj].all()
     assert np.array_equal(net.weights_[traj], before)
     assert np.array_equal(net.trajectories_["squat"], traj)
@@ -313,10 +313,10 @@ def test_a_deep_copied_network_learns_exactly_like_the_original(squat: np.ndarra
     original = SubnodeGWR().fit(squat)
     clone = copy.deepcopy(original)
     for net in (original, clone):
-        net.add_exercise(squat[::-1].copy(), "reverse squat")
+        net.add_exercise(squat[::-1].copy(), "reverse_squat")
     assert np.array_equal(clone.weights_, original.weights_)
     assert np.array_equal(clone.contexts_, original.contexts_)
-    assert np.array_equal(clone.trajectories_["reverse squat"], original.trajectories_["reverse squat"])
+    assert np.array_equal(clone.trajectories_["reverse_squat"], original.trajectories_["reverse_squat"])
 
 
 @pytest.mark.parametrize("n_contexts", [1, 3])

@@ -12,7 +12,7 @@ import pytest
 from gwr.episodic import EpisodicGWR
 from gwr.gamma import GammaGWR
 from gwr.store import (
-    FORMAT_VERSION,
+    MODEL_VERSION,
     NewerFormatError,
     StoreError,
     atomic_write_bytes,
@@ -36,8 +36,8 @@ def build_enrolled() -> SubnodeGWR:
     model = SubnodeGWR(selection="window", selection_window=5).fit(squat("01"))
     model.learn_user("u04", squat("04"), force=True)
     model.learn_user("u03", squat("03"), force=True)
-    model.add_exercise(squat("01", "legs"), "half squat")
-    model.learn_user("u04", squat("04", "legs"), "half squat", force=True)
+    model.add_exercise(squat("01", "legs"), "half_squat")
+    model.learn_user("u04", squat("04", "legs"), "half_squat", force=True)
     return model
 
 
@@ -77,7 +77,7 @@ def test_a_round_trip_keeps_every_learned_attribute(enrolled: SubnodeGWR, tmp_pa
         assert np.array_equal(getattr(loaded, name), getattr(enrolled, name)), name
     assert loaded.params_ == enrolled.params_
     assert (loaded.selection, loaded.selection_window, loaded.learning_trigger) == ("window", 5, "mean")
-    assert list(loaded.trajectories_) == ["squat", "half squat"]
+    assert list(loaded.trajectories_) == ["squat", "half_squat"]
     for ex, traj in enrolled.trajectories_.items():
         assert np.array_equal(loaded.trajectories_[ex], traj)
     assert loaded.users_ == ["u03", "u04"]
@@ -95,11 +95,11 @@ def test_learning_goes_on_identically_after_a_round_trip(tmp_path: Path) -> None
     assert original.learn_user("u08", X, force=True) == loaded.learn_user("u08", X, force=True)
     assert np.array_equal(original.subnodes_["squat"]["u08"].weights, loaded.subnodes_["squat"]["u08"].weights)
     # training a further exercise moves the loaded nodes (weights and contexts) exactly as the original's
-    original.add_exercise(squat("01", "side"), "side bend")
-    loaded.add_exercise(squat("01", "side"), "side bend")
+    original.add_exercise(squat("01", "side"), "side_bend")
+    loaded.add_exercise(squat("01", "side"), "side_bend")
     for name in ("weights_", "contexts_", "edges_", "alive_"):
         assert np.array_equal(getattr(loaded, name), getattr(original, name)), name
-    assert np.array_equal(loaded.trajectories_["side bend"], original.trajectories_["side bend"])
+    assert np.array_equal(loaded.trajectories_["side_bend"], original.trajectories_["side_bend"])
 
 
 @pytest.mark.parametrize("cls", [GammaGWR, EpisodicGWR])
@@ -123,7 +123,7 @@ def test_model_files_load_without_pickle(enrolled: SubnodeGWR, tmp_path: Path) -
         members = {k: npz[k] for k in npz.files}
     assert all(a.dtype != object for a in members.values())
     meta = json.loads(members["__meta__"].tobytes())
-    assert meta["version"] == FORMAT_VERSION and meta["class"] == "SubnodeGWR"
+    assert meta["version"] == MODEL_VERSION and meta["class"] == "SubnodeGWR"
 
 
 def test_saving_leaves_no_temporary_file_and_replaces_the_old_one(enrolled: SubnodeGWR, tmp_path: Path) -> None:
@@ -146,9 +146,9 @@ def test_a_failed_write_keeps_the_old_file(tmp_path: Path) -> None:
 def test_a_profile_round_trip_restores_a_users_subnodes_in_another_model(enrolled: SubnodeGWR,
                                                                         tmp_path: Path) -> None:
     path = save_profile(tmp_path / "u04.npz", "u04", profile_subnodes(enrolled, "u04"),
-                        [h for h in enrolled.history_ if h["user"] == "u04"])
+                        [h for h in enrolled.history_ if h.get("user") == "u04"])
     user, sets, history = load_profile(path)
-    assert user == "u04" and sorted(s.exercise for s in sets) == ["half squat", "squat"]
+    assert user == "u04" and sorted(s.exercise for s in sets) == ["half_squat", "squat"]
     assert history and all(h["user"] == "u04" for h in history)
     fresh = build_enrolled()
     fresh.forget_user("u04")
@@ -203,10 +203,10 @@ def test_a_missing_file_is_a_store_error_naming_it(tmp_path: Path) -> None:
 
 
 def test_a_newer_format_version_is_refused_with_its_own_error(saved: Path) -> None:
-    rewrite(saved, lambda meta, arrays: meta.update(version=FORMAT_VERSION + 1))
+    rewrite(saved, lambda meta, arrays: meta.update(version=MODEL_VERSION + 1))
     with pytest.raises(NewerFormatError, match=str(saved)) as info:
         load_model(saved)
-    assert f"version {FORMAT_VERSION + 1}" in str(info.value)
+    assert f"version {MODEL_VERSION + 1}" in str(info.value)
 
 
 @pytest.mark.parametrize("change, what", [

@@ -210,10 +210,10 @@ def test_unknown_exercise_is_refused_naming_it(model: SubnodeGWR) -> None:
 
 
 def test_users_are_kept_per_exercise(model: SubnodeGWR) -> None:
-    model.add_exercise(squat(EXPERT, "legs"), "half squat")
-    model.learn_user("u04", squat(SHORT, "legs"), "half squat", force=True)
-    assert model.exercise_fps("half squat") == 30.0
-    assert "u04" in model.subnodes_["half squat"] and "u04" not in model.subnodes_["squat"]
+    model.add_exercise(squat(EXPERT, "legs"), "half_squat")
+    model.learn_user("u04", squat(SHORT, "legs"), "half_squat", force=True)
+    assert model.exercise_fps("half_squat") == 30.0
+    assert "u04" in model.subnodes_["half_squat"] and "u04" not in model.subnodes_["squat"]
     assert model.score(squat(SHORT)).selected_user is None
 
 

@@ -10,7 +10,7 @@ import numpy as np
 from adapters.openpose import read_sequence
 from gwr.params import GWRParams
 from gwr.store import save_model
-from gwr.subnode import SubnodeGWR
+from gwr.subnode import DEFAULT_FPS, SubnodeGWR, check_exercise, check_fps
 from sim.dataset import generate
 
 logger = logging.getLogger(__name__)
@@ -26,7 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference", type=Path, metavar="DIR",
                    help="OpenPose JSON folder of the correct performance (default: simulated avatar 01)")
     p.add_argument("--out", required=True, type=Path, metavar="MODEL.npz", help="model file to write")
-    p.add_argument("--exercise", default="squat", help="name of the exercise (default squat)")
+    p.add_argument("--exercise", default="squat", help="name of the exercise, a plain identifier (default squat)")
+    p.add_argument("--fps", type=float, default=DEFAULT_FPS,
+                   help=f"frame rate the reference was recorded at (default {DEFAULT_FPS:g})")
     p.add_argument("--width", type=int, default=GWRParams.width, help="frame width in pixels (default 480)")
     p.add_argument("--height", type=int, default=GWRParams.height, help="frame height in pixels (default 320)")
     p.add_argument("--epochs", type=int, default=GWRParams.n_epochs, help="training epochs (default 20)")
@@ -42,20 +44,23 @@ def reference_performance(directory: Path | None) -> np.ndarray:
 
 
 def train_model(reference: np.ndarray, params: GWRParams, exercise: str = "squat",
-                seed: int | None = 0) -> SubnodeGWR:
+                seed: int | None = 0, fps: float = DEFAULT_FPS) -> SubnodeGWR:
     """A Subnode-GWR with the service's choices (user selection, any-joint trigger) fitted on ``reference``."""
     return SubnodeGWR(params, random_state=seed, selection="user",
-                      learning_trigger="any_joint").fit(reference, exercise)
+                      learning_trigger="any_joint").fit(reference, exercise, fps=fps)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.out.suffix != ".npz":
         raise ValueError(f"--out {args.out}: the model file must end in .npz")
-    if not args.exercise or "/" in args.exercise:
-        raise ValueError(f"--exercise {args.exercise!r}: must be a non-empty name without '/'")
+    for option, check, value in (("--exercise", check_exercise, args.exercise), ("--fps", check_fps, args.fps)):
+        try:
+            check(value)
+        except ValueError as exc:
+            raise ValueError(f"{option}: {exc}") from None
     params = GWRParams(width=args.width, height=args.height, n_epochs=args.epochs).validate()
     reference = reference_performance(args.reference)
-    model = train_model(reference, params, args.exercise, args.seed)
+    model = train_model(reference, params, args.exercise, args.seed, args.fps)
     save_model(model, args.out)
     n_steps = len(model.trajectories_[args.exercise])
     print(f"trained {args.exercise!r} on {len(reference)} frames: {model.n_nodes_} nodes, "
