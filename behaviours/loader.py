@@ -38,6 +38,7 @@ from behaviours.schema import (
     TransitionSpec,
     placeholders_of,
 )
+from gwr.subnode import check_exercise
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ _TOP_FIELDS = ("name", "initial", "languages", "coaching", "triggers", "conditio
                "gestures", "states")
 _STATE_FIELDS = ("description", "say", "gesture", "timeout", "on", "initial", "states", "history")
 _COACHING_TYPES = {"reps": int, "praise_every": int, "correct_after": int, "issue_fraction": float,
-                   "language": str}
+                   "language": str, "exercise": str}
 
 
 def default_behaviour_path() -> Path:
@@ -118,6 +119,14 @@ def _line_of(container: Any, key: Any, default: int) -> int:
     if isinstance(container, _Seq) and isinstance(key, int) and key < len(container.item_lines):
         return container.item_lines[key]
     return default
+
+
+def _exercise_problem(name: str) -> str | None:
+    try:
+        check_exercise(name)
+    except ValueError as exc:
+        return str(exc)
+    return None
 
 
 def _names(values: Any) -> str:
@@ -197,6 +206,8 @@ class _Checker:
                 self.report(line, f"coaching 'issue_fraction'={value} must lie in (0, 1]")
             elif key == "language" and languages and value not in languages:
                 self.report(line, f"coaching language '{value}' is not declared (languages: {_names(languages)})")
+            elif key == "exercise" and (problem := _exercise_problem(value)):
+                self.report(line, f"coaching {problem}")
             else:
                 values[key] = value
         return Coaching(**values)

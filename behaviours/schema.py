@@ -201,6 +201,7 @@ class Coaching:
     correct_after: int = 2
     issue_fraction: float = 0.3
     language: str = "en"
+    exercise: str = "squat"  # the model's exercise this behaviour coaches
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ coaching:
   correct_after: 2      # correct a joint once it was an issue in this many repetitions in a row
   issue_fraction: 0.3   # a joint is an issue in a repetition when red in this fraction of its frames
   language: en          # the language Pepper speaks unless the session chooses another
+  exercise: squat       # the model's exercise coached (coach run/simulate/demo --exercise overrides it)
 
 # The events the session fires at the machine (bus events, speech finished, timeouts).
 triggers:

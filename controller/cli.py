@@ -52,4 +52,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # ``python -m controller.cli``: this file runs as ``__main__``, the commands raise the UsageError
+    # of ``controller.cli``; run that module's main so that it is the class caught
+    from controller.cli import main as _main
+
+    sys.exit(_main())

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 import logging
 import math
@@ -26,6 +25,7 @@ import numpy as np
 
 from adapters.overlay import draw_overlay
 from adapters.robot import grey_frame
+from controller.figures import png_base64
 from controller.liveview import RepTrace
 from gwr.params import GWRParams
 from gwr.store import atomic_write_bytes
@@ -62,13 +62,6 @@ def write_report(out: Path, report: dict[str, Any], traces: dict[int, RepTrace] 
     return json_path, html_path
 
 
-def _png(fig: Any) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
-
-
 def rep_plot(traces: dict[int, RepTrace], threshold_px: float, n_reps: int | None = None) -> str | None:
     """Per-rep mean joint error over the rep's frames (base64 PNG), or None without data.
 
@@ -86,7 +79,7 @@ def rep_plot(traces: dict[int, RepTrace], threshold_px: float, n_reps: int | Non
         ax.tick_params(labelsize=7)
     axes[0][0].set_ylabel("px / count", fontsize=8)
     axes[0][-1].legend(fontsize=6, loc="upper right")
-    return _png(fig)
+    return png_base64(fig)
 
 
 def snapshot(trace: RepTrace) -> str | None:
@@ -97,6 +90,22 @@ def snapshot(trace: RepTrace) -> str | None:
     image = draw_overlay(grey_frame(), np.asarray(keypoints, dtype=np.float64), red, rep=trace.index)
     ok, buf = cv2.imencode(".png", image)
     return base64.b64encode(buf.tobytes()).decode() if ok else None
+
+
+def reports_of(folder: Path, user: str) -> list[Path]:
+    """Session reports under ``folder`` of ``user``: each ``report.json`` naming them and its page."""
+    found = []
+    for path in sorted(folder.rglob(REPORT_JSON)):
+        try:
+            report = json.loads(path.read_bytes())
+        except (OSError, ValueError) as exc:
+            logger.debug("%s: not a readable report (%s)", path, exc)
+            continue
+        if isinstance(report, dict) and report.get("user") == user:
+            found.append(path)
+            if (path.parent / REPORT_HTML).is_file():
+                found.append(path.parent / REPORT_HTML)
+    return found
 
 
 def render_html(report: dict[str, Any], traces: dict[int, RepTrace], params: GWRParams) -> str:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Mapping
@@ -97,10 +98,13 @@ class RepRecord:
     mean_error_px: float | None
     red_fraction: dict[str, float]
     feedback: list[str] = field(default_factory=list)  # what Pepper said about it
+    group_error_px: dict[str, float | None] = field(default_factory=dict)  # per body-part group, mean joint error
+    duration_s: float | None = None
 
     def to_report(self) -> dict[str, Any]:
         return {"index": self.index, "flagged": self.flagged, "issues": self.issues, "dominant": self.dominant,
-                "tempo": self.tempo, "mean_error_px": self.mean_error_px, "feedback": " ".join(self.feedback)}
+                "tempo": self.tempo, "mean_error_px": self.mean_error_px, "group_error_px": self.group_error_px,
+                "duration_s": self.duration_s, "feedback": " ".join(self.feedback)}
 
 
 @dataclass
@@ -108,6 +112,7 @@ class SessionRecord:
     """Everything a session did, in order: the material of report.json."""
 
     user: str
+    exercise: str = "squat"
     states: list[str] = field(default_factory=list)
     said: list[str] = field(default_factory=list)
     gestures: list[dict[str, Any]] = field(default_factory=list)
@@ -122,6 +127,7 @@ class SessionRecord:
     def to_report(self) -> dict[str, Any]:
         return {"states": list(self.states), "said": list(self.said), "gestures": list(self.gestures),
                 "tablet": list(self.tablet), "reps": [r.to_report() for r in self.reps], "user": self.user,
+                "exercise": self.exercise,
                 "profile_saved": self.profile_saved, "enrollment": self.enrollment, "summary": self.summary,
                 "errors": list(self.errors)}
 
@@ -137,12 +143,37 @@ def rep_verdict(event: Mapping[str, Any], index: int, issue_fraction: float) -> 
     dominant = event.get("dominant_issue")
     if dominant is not None and dominant not in issues:
         issues.append(dominant)
-    errors = [j.get("mean_error_px") for j in joints.values() if isinstance(j, Mapping)]
-    errors = [float(e) for e in errors if isinstance(e, (int, float))]
+    joint_error = {name: float(j["mean_error_px"]) for name, j in joints.items()
+                   if isinstance(j, Mapping) and _number(j.get("mean_error_px"))}
+    errors = list(joint_error.values())
+    group_error = {}
+    for group, names in GROUPS.items():
+        seen = [joint_error[n] for n in names if n in joint_error]
+        group_error[group] = round(sum(seen) / len(seen), 3) if seen else None
+    duration = event.get("duration_s")
     return RepRecord(index=index, flagged=flagged, issues=issues, dominant=dominant,
                      tempo=float(event.get("tempo") or 0.0),
                      mean_error_px=round(sum(errors) / len(errors), 3) if errors else None,
-                     red_fraction=red_fraction)
+                     red_fraction=red_fraction, group_error_px=group_error,
+                     duration_s=float(duration) if _number(duration) else None)
+
+
+def main_issue(reps: list[RepRecord]) -> tuple[str | None, int]:
+    """The most frequent dominant issue over ``reps`` (ties: the first in ``ISSUE_ORDER``) and the
+    number of reps it dominated; (None, 0) without one."""
+    counts: dict[str, int] = {}
+    for r in reps:
+        if r.dominant is not None:
+            counts[r.dominant] = counts.get(r.dominant, 0) + 1
+    if not counts:
+        return None, 0
+    main = max(counts, key=lambda i: (counts[i], -ISSUE_ORDER.index(i)))
+    return main, counts[main]
+
+
+def _number(value: Any) -> bool:
+    """A finite JSON number (not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 class CoachSession:
@@ -182,7 +213,7 @@ class CoachSession:
         self.tablet_url, self.prefix, self.on_view = tablet_url, prefix, on_view
         self._enrolled = enrolled
         self.control_timeout = control_timeout
-        self.record = SessionRecord(user=user)
+        self.record = SessionRecord(user=user, exercise=exercise)
         self.keys = {k: key(robot_id, k, prefix) for k in ("events", "control", "service")}
         self.machine = CoachMachine(self, behaviour)
         # what the session knows
@@ -621,16 +652,12 @@ class CoachSession:
         """Reps done, the main issue (the most frequent dominant issue over the reps) and the
         progress since the first rep."""
         reps = self.record.reps
-        counts: dict[str, int] = {}
-        for r in reps:
-            if r.dominant is not None:
-                counts[r.dominant] = counts.get(r.dominant, 0) + 1
-        main = max(counts, key=lambda i: (counts[i], -ISSUE_ORDER.index(i))) if counts else None
+        main, main_reps = main_issue(reps)
         first = reps[0].mean_error_px if reps else None
         last = reps[-1].mean_error_px if reps else None
         progress = round(first - last, 3) if first is not None and last is not None else None
         return {"reps": len(reps), "target": self.coaching.reps, "main_issue": main,
-                "main_issue_reps": counts.get(main, 0) if main else 0,
+                "main_issue_reps": main_reps,
                 "clean_reps": sum(1 for r in reps if not r.issues),
                 "first_rep_error_px": first, "last_rep_error_px": last, "progress_px": progress}
 

@@ -1,12 +1,13 @@
 """The users' profiles of one model on disk: their subnodes and session history.
 
-``data_dir/profiles/<user>.npz`` (:func:`gwr.store.save_profile`), the user id validated before it
-names a file. Loaded the first time a user is seen; a profile that cannot be used is moved aside
+``data_dir/profiles/<user>.npz`` (:func:`gwr.store.save_profile`, ``0600`` in a ``0700`` folder),
+the user id validated before it names a file. Loaded the first time a user is seen; a profile that cannot be used is moved aside
 and the user starts as new; history entries are kept in memory and saved with the next save.
 """
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,31 @@ from gwr.subnode import SubnodeGWR, check_user_id
 
 logger = logging.getLogger(__name__)
 
+PROFILES_DIR = "profiles"
+
+
+def profile_path(data_dir: str | os.PathLike[str], user: str) -> Path:
+    """Where ``user``'s profile lives under ``data_dir``."""
+    return Path(data_dir) / PROFILES_DIR / f"{check_user_id(user)}.npz"
+
+
+def enrolled_in(data_dir: str | os.PathLike[str] | None, user: str, exercise: str) -> bool:
+    """Whether ``user``'s stored profile holds subnodes of ``exercise`` (users enrol per exercise).
+
+    A profile that cannot be read counts as none: the service moves it aside when the user comes.
+    """
+    if data_dir is None:
+        return False
+    path = profile_path(data_dir, user)
+    if not path.exists():
+        return False
+    try:
+        _, sets, _ = load_profile(path)
+    except StoreError as exc:
+        logger.warning("%s", exc)
+        return False
+    return any(s.exercise == exercise for s in sets)
+
 
 class Profiles:
     """Profiles of the users of ``model`` under ``data_dir`` (None: kept in memory only)."""
@@ -32,7 +58,7 @@ class Profiles:
         self._dirty: set[str] = set()
 
     def path(self, user: str) -> Path | None:
-        return None if self.data_dir is None else self.data_dir / "profiles" / f"{check_user_id(user)}.npz"
+        return None if self.data_dir is None else profile_path(self.data_dir, user)
 
     def record(self, user: str, entry: dict[str, Any]) -> None:
         """Add a history entry (saved with the next save or flush)."""

@@ -86,6 +86,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str | None, tuple[str, list[str] | str] | 
     ("feedback",): (None, ("--reference", "bad")),
     ("behaviour", "validate"): ("any", None),
     ("behaviour", "diagram"): ("any", None),
+    ("history",): ("bad", None),
+    ("model", "info"): ("bad", None),
 }
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from behaviours.loader import load_behaviour
 from controller.commands.simulate import add_common, report_and_exit, run_simulation
+from controller.userdata import data_dir_of
 from sim.scenario import DEFAULT_SCENARIO, load_scenario
 
 logger = logging.getLogger(__name__)
@@ -25,4 +26,5 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(DEFAULT_SCENARIO)
     return report_and_exit(run_simulation(scenario, load_behaviour(args.behaviour), Path(args.out),
-                                          model_path=args.model))
+                                          model_path=args.model, data_dir=data_dir_of(args),
+                                          exercise=args.exercise, source="demo"))

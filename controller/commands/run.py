@@ -41,7 +41,9 @@ from controller.commands.simulate import (
 )
 from controller.liveview import LiveView
 from controller.session import CoachSession
+from controller.userdata import add_user_data_options, data_dir_of, save_history, session_exercise
 from gwr.messages import key
+from gwr.profiles import enrolled_in
 from gwr.store import load_model
 from gwr.subnode import SubnodeGWR, check_user_id
 
@@ -64,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot-id", default="pepper", help="robot id in the key expressions")
     p.add_argument("--behaviour", type=Path, help="behaviour YAML (default: the shipped squat coach)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="output directory (report, profiles)")
+    add_user_data_options(p)
     p.set_defaults(func=run)
 
 
@@ -91,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--user: {exc}") from None
     behaviour = load_behaviour(args.behaviour)
     model = load_model(args.model) if args.model is not None else train_model("01")
+    args.exercise = session_exercise(args.exercise, behaviour, model)
     kind, source = _pose_source(args)
     try:
         return report_and_exit(asyncio.run(_run(args, behaviour, model, kind, source)))
@@ -107,7 +111,7 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
     out.mkdir(parents=True, exist_ok=True)
     loop = asyncio.get_running_loop()
     robot_id = args.robot_id
-    enrolled = (out / "profiles" / f"{args.user}.npz").exists()
+    enrolled = enrolled_in(data_dir_of(args), args.user, args.exercise)
     tablet = TabletServer(host=args.tablet_host).start()
     service_bus = bus = service = None
     robot = NaoqiRobot(args.robot)
@@ -116,7 +120,7 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
         try:
             service_bus = ZenohBus(default_config())
             bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
-            service = InProcessService(service_bus, model, robot_id, out, SimClock(1.0))
+            service = InProcessService(service_bus, model, robot_id, data_dir_of(args), SimClock(1.0))
             service.up()
             await wait_for_service(bus, robot_id)
             try:
@@ -125,8 +129,8 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
                 raise OSError(f"--robot {redact_url(args.robot)}: {exc}") from None
             await robot.prepare()
             view = LiveView(bus, tablet, robot, robot_id=robot_id).start()
-            session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=args.user, enrolled=enrolled,
-                                   tablet_url=tablet.url, on_view=view.update)
+            session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=args.user, exercise=args.exercise,
+                                   enrolled=enrolled, tablet_url=tablet.url, on_view=view.update)
             signals.session = session
             tasks.append(loop.create_task(service.tick_forever()))
             publish = loop.create_task(_camera(bus, robot_id, robot, source) if kind == "camera"
@@ -138,7 +142,9 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
             signals.session = None
             await robot.close()
             await service.close()  # the profile is flushed before the report is written
+            history = save_history(data_dir_of(args), record, "run")
             return finish(out, record, view, model, started, robot=redact_url(args.robot), pose_source=kind,
+                          history=history and str(history),
                           stopped_by=signals.received)
         finally:
             await robot.close()

@@ -46,8 +46,10 @@ from behaviours.schema import Behaviour
 from controller.liveview import LiveView
 from controller.report import write_report
 from controller.session import CoachSession, SessionRecord
+from controller.userdata import add_user_data_options, data_dir_of, save_history, session_exercise
 from gwr.messages import key
 from gwr.params import GWRParams
+from gwr.profiles import profile_path
 from gwr.service import FeedbackService
 from gwr.store import load_model, profile_subnodes, save_model, save_profile
 from gwr.subnode import SubnodeGWR
@@ -80,11 +82,13 @@ def add_common(p: argparse.ArgumentParser, out_default: str = "out/simulate") ->
     p.add_argument("--behaviour", type=Path, help="behaviour YAML (default: the shipped squat coach)")
     p.add_argument("--model", type=Path, help="trained Subnode-GWR .npz (default: trained on the script's model avatar)")
     p.add_argument("--out", type=Path, default=Path(out_default), help=f"output directory (default {out_default})")
+    add_user_data_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.script)
-    return report_and_exit(run_simulation(scenario, load_behaviour(args.behaviour), args.out, model_path=args.model))
+    return report_and_exit(run_simulation(scenario, load_behaviour(args.behaviour), args.out, model_path=args.model,
+                                          data_dir=data_dir_of(args), exercise=args.exercise, source="simulate"))
 
 
 def report_and_exit(result: dict[str, Any]) -> int:
@@ -113,15 +117,25 @@ def train_model(avatar: str, params: GWRParams | None = None) -> SubnodeGWR:
     return SubnodeGWR(params or GWRParams(), random_state=0).fit(generate(avatar, "correct"))
 
 
-def prepare_profiles(scenario: Scenario, model: SubnodeGWR, data_dir: Path) -> bool:
+def prepare_profiles(scenario: Scenario, model: SubnodeGWR, data_dir: Path, exercise: str = "squat") -> bool:
     """Make the user new or known as scripted; returns whether they are enrolled."""
-    path = data_dir / "profiles" / f"{scenario.user}.npz"
+    path = profile_path(data_dir, scenario.user)
     if scenario.new_user:
         path.unlink(missing_ok=True)  # a profile left by an earlier run of this script
         return False
-    model.learn_user(scenario.user, generate(scenario.avatar, "correct"), force=True)
+    model.learn_user(scenario.user, generate(scenario.avatar, "correct"), exercise, force=True)
     save_profile(path, scenario.user, profile_subnodes(model, scenario.user), [])
     return True
+
+
+@dataclasses.dataclass(frozen=True)
+class Place:
+    """Where a simulated session writes (report and logs; users' data) and what it coaches."""
+
+    out: Path
+    data_dir: Path
+    exercise: str
+    source: str  # how the session is recorded in the history: simulate | demo
 
 
 class SimClock:
@@ -135,13 +149,18 @@ class SimClock:
 
 
 def run_simulation(scenario: Scenario, behaviour: Behaviour, out: Path, *, model_path: Path | None = None,
-                   observer: Observer | None = None) -> dict[str, Any]:
-    """Run the scripted session; write the report. Returns ``{"report", "json", "html", "ok", "seconds"}``."""
+                   observer: Observer | None = None, data_dir: Path | None = None, exercise: str | None = None,
+                   source: str = "simulate") -> dict[str, Any]:
+    """Run the scripted session; write the report and append the session to the user's history in
+    ``data_dir`` (default ``out``; the report's ``history`` names the record). Returns ``{"report",
+    "json", "html", "ok", "seconds"}``."""
     model = load_model(model_path) if model_path is not None else train_model(scenario.model_avatar)
+    exercise = session_exercise(exercise, behaviour, model)
     behaviour = with_coaching(behaviour, scenario.coaching)
     started = time.monotonic()
+    place = Place(Path(out), Path(data_dir) if data_dir is not None else Path(out), exercise, source)
     try:
-        return asyncio.run(_simulate(scenario, behaviour, Path(out), model, model_path, observer, started))
+        return asyncio.run(_simulate(scenario, behaviour, place, model, model_path, observer, started))
     except asyncio.CancelledError:  # stopped by a signal before the session could end on its own
         raise KeyboardInterrupt from None
 
@@ -220,11 +239,14 @@ class ServiceProcess:
     """The feedback service as a ``coach serve`` subprocess connected to the controller's Zenoh session.
 
     ``down`` kills it with SIGKILL (nothing flushed: the fault a crash is); ``close`` stops it with
-    SIGTERM, which flushes its profiles. Its output goes to ``data_dir/serve.log``.
+    SIGTERM, which flushes its profiles. Its output goes to ``log_dir/serve.log`` (default
+    ``data_dir``).
     """
 
-    def __init__(self, model_path: Path, robot_id: str, connect: list[str], data_dir: Path) -> None:
+    def __init__(self, model_path: Path, robot_id: str, connect: list[str], data_dir: Path,
+                 log_dir: Path | None = None) -> None:
         self.model_path, self.robot_id, self.connect, self.data_dir = model_path, robot_id, connect, data_dir
+        self.log_dir = log_dir if log_dir is not None else data_dir
         self.process: subprocess.Popen[bytes] | None = None
         self.started = 0
 
@@ -237,7 +259,7 @@ class ServiceProcess:
                    "--robots", self.robot_id, "--data-dir", str(self.data_dir)]
         for endpoint in self.connect:
             command += ["--connect", endpoint]
-        with open(self.data_dir / SERVE_LOG, "ab") as log:
+        with open(self.log_dir / SERVE_LOG, "ab") as log:
             # its own session: a Ctrl-C in the terminal reaches the controller, which stops it in turn
             self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                             start_new_session=True)
@@ -304,12 +326,13 @@ class PepperSlot:
         self.current.stop()
 
 
-async def _simulate(scenario: Scenario, behaviour: Behaviour, out: Path, model: SubnodeGWR,
+async def _simulate(scenario: Scenario, behaviour: Behaviour, place: Place, model: SubnodeGWR,
                     model_path: Path | None, observer: Observer | None, started: float) -> dict[str, Any]:
+    out, data_dir = place.out, place.data_dir
     out.mkdir(parents=True, exist_ok=True)
     if scenario.service == "process" and model_path is None:
         model_path = save_model(model, out / "model.npz")  # before any user is learnt into it
-    enrolled = prepare_profiles(scenario, model, out)
+    enrolled = prepare_profiles(scenario, model, data_dir, place.exercise)
     loop = asyncio.get_running_loop()
     clock = SimClock(scenario.time_scale)
     robot_id, user = scenario.robot, scenario.make_user()
@@ -325,11 +348,12 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, out: Path, model: 
             bus = ZenohBus(default_config(), loop=loop)
             stack.append(("controller bus", bus.close))
             if scenario.service == "process":
-                service: InProcessService | ServiceProcess = ServiceProcess(model_path, robot_id, bus.locators(), out)
+                service: InProcessService | ServiceProcess = ServiceProcess(model_path, robot_id, bus.locators(),
+                                                                               data_dir, out)
             else:
                 service_bus = ZenohBus(default_config(connect=bus.locators()))
                 stack.append(("service bus", service_bus.close))
-                service = InProcessService(service_bus, model, robot_id, out, clock)
+                service = InProcessService(service_bus, model, robot_id, data_dir, clock)
             service.up()
             stack.append(("feedback service", service.close))
             await wait_for_service(bus, robot_id)
@@ -338,8 +362,9 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, out: Path, model: 
             stack.append(("robot", robot.close))
             await robot.prepare()
             view = LiveView(bus, tablet, robot, robot_id=robot_id).start()
-            session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=scenario.user, enrolled=enrolled,
-                                   tablet_url=tablet.url, on_view=view.update)
+            session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=scenario.user,
+                                   exercise=place.exercise, enrolled=enrolled, tablet_url=tablet.url,
+                                   on_view=view.update)
             signals.session = session
             bus.subscribe(key(robot_id, "events"), lambda _k, p: p.get("event") == "state" and user.hear(p["state"]))
             world.update(peppers=peppers, pepper=peppers.current, tablet=tablet, session=session, bus=bus,
@@ -353,7 +378,8 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, out: Path, model: 
             signals.session = None
             await robot.close()
             await service.close()  # profiles flushed before the report says what was saved
-            result = finish(out, record, view, model, started,
+            history = save_history(data_dir, record, place.source)
+            result = finish(out, record, view, model, started, history=history and str(history),
                             scenario={"name": scenario.name, "path": scenario.path, "avatar": scenario.avatar,
                                       "reps": list(scenario.reps), "time_scale": scenario.time_scale,
                                       "service": scenario.service},
