@@ -21,7 +21,7 @@ from gwr.service import FeedbackService
 from gwr.store import load_model, save_model
 from gwr.subnode import SubnodeGWR, check_exercise
 from sim.dataset import generate
-from sim.scenario import load_scenario
+from sim.scenario import parse_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 EXPERT, SHORT, TALL = "01", "04", "03"
@@ -143,8 +143,11 @@ def test_the_sessions_controls_carry_its_exercise() -> None:
 
 def test_a_simulated_session_coaches_the_exercise_asked_for(tmp_path: Path, two_exercise_file: Path) -> None:
     """Over loopback Zenoh: the service enrols the user in, follows and counts reps of --exercise."""
-    result = run_simulation(load_scenario(), load_behaviour(), tmp_path / "out", model_path=two_exercise_file,
+    scenario = parse_scenario({"user": "alex", "avatar": "04", "time_scale": 5, "timeout_s": 25,
+                               "coaching": {"reps": 2}, "reps": ["correct", "correct"]}, "two_reps.yaml")
+    result = run_simulation(scenario, load_behaviour(), tmp_path / "out", model_path=two_exercise_file,
                             data_dir=tmp_path / "data", exercise="half_squat")
+    assert result["ok"], result["report"]["errors"]
     assert result["report"]["exercise"] == "half_squat"
     events = result["world"]["session"].record.events
     selected = [e for e in events if e["event"] in ("selected", "rep_done", "enrollment_done")]

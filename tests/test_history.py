@@ -182,16 +182,26 @@ def test_two_demo_runs_show_the_user_with_two_sessions(two_demos: Path) -> None:
     assert table.returncode == 0 and re.search(r"^alex\s+2\s", table.stdout, re.M), table.stdout
 
 
-def test_a_users_sessions_hold_what_the_demo_did(two_demos: Path) -> None:
+def test_a_users_sessions_hold_what_each_session_judged(two_demos: Path) -> None:
+    """Each record says what its session's report says of every rep (the demo's own verdicts are
+    test_demo's business: here, that the history keeps them)."""
     done = coach("history", "alex", "--data-dir", str(two_demos), "--json")
     assert done.returncode == 0, done.stderr
     sessions = json.loads(done.stdout)["sessions"]
+    reports = [json.loads((two_demos.parent / f"out{run}" / "report.json").read_text()) for run in ("1", "2")]
     assert len(sessions) == 2
-    for s in sessions:  # the default script: five reps, the arms and the legs reps carry errors
-        assert s["source"] == "demo" and s["exercise"] == "squat" and s["reps"] == 5 and len(s["tempo"]) == 5
-        assert s["flagged_reps"] == 2 and [r["flagged"] for r in s["per_rep"]] == [False, True, False, True, False]
-        assert s["dominant_issue"] in ("arms", "legs")
-        assert s["group_error_px"]["arms"] > s["group_error_px"]["feet"]
+    for s, report in zip(sessions, reports):
+        reps = report["reps"]
+        assert s["source"] == "demo" and s["exercise"] == report["exercise"] == "squat"
+        assert s["reps"] == len(reps) == 5 and report["history"].endswith(".json")
+        assert [r["flagged"] for r in s["per_rep"]] == [bool(r["issues"]) for r in reps]
+        assert s["flagged_reps"] == sum(bool(r["issues"]) for r in reps) == 5 - report["summary"]["clean_reps"]
+        assert s["tempo"] == [round(r["tempo"], 4) for r in reps]
+        assert s["dominant_issue"] == report["summary"]["main_issue"]
+        for group in GROUPS:
+            values = [r["group_error_px"][group] for r in reps if r["group_error_px"][group] is not None]
+            assert s["group_error_px"][group] == pytest.approx(sum(values) / len(values), abs=5e-4)
+        assert s["group_error_px"]["arms"] > s["group_error_px"]["feet"]  # the scripted arms rep
 
 
 def test_the_progress_page_holds_a_valid_png_plot(two_demos: Path, tmp_path: Path) -> None:
