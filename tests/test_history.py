@@ -209,6 +209,7 @@ def test_the_progress_page_holds_a_valid_png_plot(two_demos: Path, tmp_path: Pat
     done = coach("history", "alex", "--data-dir", str(two_demos), "--out", str(page))
     assert done.returncode == 0, done.stderr
     text = page.read_text()
+    assert mode(page) == 0o600  # a page of health data, like the files it is made from
     assert "<h1>Progress: alex</h1>" in text and text.count("<tr>") == 3  # header and two sessions
     (encoded,) = re.findall(r'<img alt="progress in squat" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
     png = base64.b64decode(encoded, validate=True)

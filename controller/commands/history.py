@@ -1,7 +1,7 @@
 """``coach history [USER] --data-dir DIR``: the users' session histories, a user's progress, forgetting a user.
 
 - without USER: every user (a history or a profile) with their number of sessions;
-- with USER: their sessions; ``--out FILE.html`` also writes the progress page (plots);
+- with USER: their sessions; ``--out FILE.html`` also writes the progress page (plots; ``0600``);
 - ``USER --forget``: deletes everything stored about the user under DIR (:func:`gwr.privacy.forget`,
   and the session reports that name them), says what it removed, then checks that no file under
   DIR still names or holds them (exit status 1 if one does, naming it).
@@ -20,7 +20,7 @@ from controller.report import reports_of
 from gwr.history import History, UserHistory
 from gwr.privacy import forget, mentions
 from gwr.profiles import PROFILES_DIR, profile_path
-from gwr.store import atomic_write_bytes
+from gwr.store import PRIVATE_FILE, atomic_write_bytes
 from gwr.subnode import check_user_id
 
 logger = logging.getLogger(__name__)
@@ -106,7 +106,7 @@ def _sessions(args: argparse.Namespace) -> int:
     if args.out is not None:
         if args.out.suffix.lower() not in (".html", ".htm"):
             raise UsageError(f"--out {args.out}: the page's name must end in .html")
-        atomic_write_bytes(args.out, progress_page(mine).encode("utf-8"))
+        atomic_write_bytes(args.out, progress_page(mine).encode("utf-8"), mode=PRIVATE_FILE)  # health data
         logger.info("progress page of %s written to %s", args.user, args.out)
     if args.json:
         print(json.dumps({"user": args.user, "profile": has_profile, "set_aside": mine.set_aside,
