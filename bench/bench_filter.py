@@ -45,7 +45,7 @@ def mediapipe_sequence(avatar: str, execution: str, variant: str | None) -> tupl
     name = f"{avatar}_{execution}_{variant or 'canonical'}"
     path = CACHE / f"{name}.npz"
     if path.exists():
-        data = np.load(path)
+        data = np.load(path, allow_pickle=False)
         return data["keypoints"], data["stamps"]
     if variant is None:
         joints, camera = sequence_joints(avatar, execution), CAMERA
