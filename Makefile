@@ -14,7 +14,7 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet -e ".[test,camera]"
+	$(PY) -m pip install --quiet -e ".[test,camera,eval]"
 	@touch $(STAMP)
 
 venv: $(STAMP)

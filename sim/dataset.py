@@ -61,7 +61,11 @@ __all__ = [
 
 CAMERA = PinholeCamera()
 N_FRAMES = 100
-DATASET_VERSION = 1
+DATASET_VERSION = 2
+EXPERT = "01"
+# Three recordings of every performance the experiments use, each its own noise draw: the expert's
+# training sequence, each avatar's enrolment baseline (correct, centred) and the test sequences.
+TAKE_SEEDS: dict[str, int] = {"training": 0, "enrolment": 1, "test": 2}
 GROUND_TRUTH_FILE = "ground_truth.json"
 MANIFEST_FILE = "manifest.json"
 # OpenPose reports confidences well below 1; a noiseless keypoint gets this one.
@@ -157,49 +161,102 @@ def write_json_atomic(path: Path, data: Any, *, indent: int | None = 1) -> None:
     atomic_write_bytes(path, json.dumps(data, indent=indent, allow_nan=False).encode("utf-8"))
 
 
-def write_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS, executions: Iterable[str] = EXECUTIONS,
-                  views: Iterable[str] = VIEWS, n_frames: int = N_FRAMES, jitter_px: float = 0.0,
-                  seed: int = 0, progress: Callable[[str], None] | None = None) -> Path:
-    """Write every sequence as OpenPose JSON plus its ground truth, then the manifest.
+def observed_keypoints(avatar_id: str | Avatar, execution: str, view: str | View = "centered", *,
+                       n_frames: int = N_FRAMES, jitter_px: float = 0.0, seed: int = 0,
+                       freeze_holds: bool = True) -> np.ndarray:
+    """:func:`generate` with jitter, frozen over bit-identical held frames when ``freeze_holds``.
 
-    The manifest is written last, so its presence marks a complete dataset. Returns its path.
+    OpenPose on a rendered video gives identical keypoints for identical frames (Cycles' noise seed
+    is fixed per frame by default), so a held pose is observed as a held pose.
     """
+    X = generate(avatar_id, execution, view, n_frames=n_frames, jitter_px=jitter_px, seed=seed)
+    if freeze_holds and jitter_px > 0:
+        clean = generate(avatar_id, execution, view, n_frames=n_frames)
+        held = np.all(clean[1:] == clean[:-1], axis=(1, 2))
+        for t in np.flatnonzero(held) + 1:  # in order, so a long hold copies its first frame
+            X[t] = X[t - 1]
+    return X
+
+
+def take_path(take: str, avatar: str, execution: str, view: str) -> str:
+    """The folder of one recording inside a dataset: tests at the top, the other takes beside them."""
+    if take not in TAKE_SEEDS:
+        raise ValueError(f"unknown take {take!r} (known: {', '.join(TAKE_SEEDS)})")
+    return f"{avatar}/{execution}/{view}" if take == "test" else f"{take}/{avatar}/{execution}/{view}"
+
+
+def recordings(avatars: Iterable[str], executions: Iterable[str], views: Iterable[str],
+               expert: str = EXPERT) -> list[dict[str, str]]:
+    """Every recording a dataset holds: the expert's training take, one enrolment take per avatar
+    (correct, centred) and every test take; each ``{take, avatar, execution, view, path}``."""
     avatars, executions, views = list(avatars), list(executions), list(views)
+    out = [("training", expert, "correct", "centered")] if expert in avatars else []
+    out += [("enrolment", a, "correct", "centered") for a in avatars]
+    out += [("test", a, e, v) for a in avatars for e in executions for v in views]
+    return [{"take": t, "avatar": a, "execution": e, "view": v, "path": take_path(t, a, e, v)} for t, a, e, v in out]
+
+
+def check_names(avatars: Iterable[str], executions: Iterable[str], views: Iterable[str]) -> None:
+    """A ``ValueError`` naming the first unknown avatar, execution or view."""
     for a in avatars:
         get_avatar(a)
     for e in executions:
         check_execution(e)
     for v in views:
         get_view(v)
-    out = Path(out)
-    sequences = []
-    for a in avatars:
-        for e in executions:
-            for v in views:
-                folder = out / a / e / v
-                folder.mkdir(parents=True, exist_ok=True)
-                keypoints = generate(a, e, v, n_frames=n_frames, jitter_px=jitter_px, seed=seed)
-                write_sequence(folder, keypoints)
-                write_json_atomic(folder / GROUND_TRUTH_FILE, ground_truth_json(
-                    ground_truth(a, e, v, n_frames=n_frames)), indent=None)
-                sequences.append({"avatar": a, "execution": e, "view": v, "n_frames": n_frames,
-                                  "path": f"{a}/{e}/{v}"})
-                if progress is not None:
-                    progress(f"{a}/{e}/{v}")
-    manifest = {
-        "version": DATASET_VERSION, "name": "Virtual-Squat (simulated)",
-        "seed": seed, "jitter_px": jitter_px, "n_frames": n_frames,
+
+
+def manifest(*, name: str, avatars: list[str], executions: list[str], views: list[str], n_frames: int,
+             seed: int, sequences: list[dict[str, Any]], **extra: Any) -> dict[str, Any]:
+    """The manifest of a dataset folder (written last: its presence marks a complete dataset)."""
+    return {
+        "version": DATASET_VERSION, "name": name,
+        "seed": seed, "n_frames": n_frames, "expert": EXPERT,
+        "takes": {t: seed + s for t, s in TAKE_SEEDS.items()},
         "image": {"width": CAMERA.width, "height": CAMERA.height}, "camera": CAMERA.to_dict(),
         "joints": list(JOINTS),
-        "avatars": {a: AVATARS[a].to_dict() for a in avatars},
+        "avatars": {a: get_avatar(a).to_dict() for a in avatars},
         "executions": executions, "views": views,
         "ground_truth": {"file": GROUND_TRUTH_FILE, "threshold_px": _THRESHOLD_PX,
                          "definition": "red_frames[t][j]: joint j deviates from the correct execution "
                                        "of the same avatar in the same view at frame t by more than "
                                        "threshold_px (noiseless 2D pixels); red[j]: red in any frame"},
+        **extra,
         "sequences": sequences,
     }
+
+
+def write_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS, executions: Iterable[str] = EXECUTIONS,
+                  views: Iterable[str] = VIEWS, n_frames: int = N_FRAMES, jitter_px: float = 0.0,
+                  seed: int = 0, freeze_holds: bool = True,
+                  progress: Callable[[str], None] | None = None) -> Path:
+    """Write every recording (:func:`recordings`) as OpenPose JSON plus its ground truth, then the manifest.
+
+    Take ``t`` is drawn with jitter seed ``seed + TAKE_SEEDS[t]``, so ``seed=0`` gives the noise draws
+    of the in-memory experiments. The manifest is written last, so its presence marks a complete
+    dataset. Returns its path.
+    """
+    avatars, executions, views = list(avatars), list(executions), list(views)
+    check_names(avatars, executions, views)
+    out = Path(out)
+    (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until written again, last
+    sequences = []
+    for rec in recordings(avatars, executions, views):
+        a, e, v = rec["avatar"], rec["execution"], rec["view"]
+        folder = out / rec["path"]
+        folder.mkdir(parents=True, exist_ok=True)
+        keypoints = observed_keypoints(a, e, v, n_frames=n_frames, jitter_px=jitter_px,
+                                       seed=seed + TAKE_SEEDS[rec["take"]], freeze_holds=freeze_holds)
+        write_sequence(folder, keypoints)
+        write_json_atomic(folder / GROUND_TRUTH_FILE, ground_truth_json(
+            ground_truth(a, e, v, n_frames=n_frames)), indent=None)
+        sequences.append({**rec, "n_frames": n_frames})
+        if progress is not None:
+            progress(rec["path"])
+    doc = manifest(name="Virtual-Squat (simulated keypoints)", avatars=avatars, executions=executions,
+                   views=views, n_frames=n_frames, seed=seed, sequences=sequences,
+                   jitter_px=jitter_px, freeze_holds=freeze_holds, estimator=None)
     path = out / MANIFEST_FILE
-    write_json_atomic(path, manifest)
+    write_json_atomic(path, doc)
     logger.info("wrote %d sequences to %s", len(sequences), out)
     return path

@@ -46,52 +46,17 @@ from gwr.params import GWRParams
 from gwr.poses import fill_missing
 from gwr.scoring import SequenceScore
 from gwr.subnode import SubnodeGWR
-from sim.dataset import AVATAR_IDS, EXECUTIONS, VIEWS, generate, ground_truth
+from sim.sources import HORIZONS, Observations, Protocol, Source
+from sim.dtw_baseline import dtw_tables
+from sim.scoring import judge, learn
+from sim.tables import joint_accuracy, per_joint, summarise, view_summary
 
 logger = logging.getLogger(__name__)
 
 Progress = Callable[[int], None]
-HORIZONS: tuple[int, ...] = (1, 5, 10, 25, 50, 100)
 GAMMA_TABLE2_HORIZON = 5
 ARCHITECTURES: tuple[str, ...] = ("Gamma-GWR", "Episodic-GWR", "Subnode-GWR")
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """What data each experiment sees and how it is scored (module docstring)."""
-
-    jitter_px: float = 1.0
-    freeze_holds: bool = True
-    train_seed: int = 0
-    baseline_seed: int = 1
-    test_seed: int = 2
-    flag_fraction: float = 0.1
-    n_frames: int = 100
-    expert: str = "01"
-    avatars: tuple[str, ...] = AVATAR_IDS
-    executions: tuple[str, ...] = EXECUTIONS
-    views: tuple[str, ...] = VIEWS
-    horizons: tuple[int, ...] = HORIZONS
-
-    def check(self) -> "Protocol":
-        if self.expert not in self.avatars:
-            raise ValueError(f"avatars {','.join(self.avatars)} must include the expert {self.expert}")
-        unknown = [a for a in self.avatars if a not in AVATAR_IDS]
-        unknown += [e for e in self.executions if e not in EXECUTIONS]
-        unknown += [v for v in self.views if v not in VIEWS]
-        if unknown:
-            raise ValueError(f"unknown avatar/execution/view {', '.join(unknown)}")
-        if "centered" not in self.views:
-            raise ValueError("views must include 'centered' (Table 3 and the forgetting check)")
-        if "correct" not in self.executions:
-            raise ValueError("executions must include 'correct' (the enrolment baseline)")
-        if len({self.train_seed, self.baseline_seed, self.test_seed}) != 3:
-            raise ValueError("train_seed, baseline_seed and test_seed must differ (distinct noise draws)")
-        if not 0.0 < self.flag_fraction <= 1.0:
-            raise ValueError(f"flag_fraction={self.flag_fraction} must lie in (0, 1]")
-        if not self.horizons or min(self.horizons) < 1:
-            raise ValueError(f"horizons {self.horizons} must be positive")
-        return self
+DTW_REFERENCES: tuple[str, ...] = ("own", "expert")  # the DTW baseline with and without enrolment
 
 
 @dataclass(frozen=True)
@@ -133,54 +98,6 @@ def config(name: str) -> SubnodeConfig:
         if c.name == name:
             return c
     raise ValueError(f"unknown configuration {name!r} (known: {', '.join(c.name for c in CONFIGS)})")
-
-
-# ------------------------------------------------------------------------------------ data
-class Observations:
-    """Every observed sequence and ground truth an experiment needs, generated once."""
-
-    def __init__(self, protocol: Protocol) -> None:
-        self.protocol = protocol
-        self._cache: dict[tuple[str, str, str, int], np.ndarray] = {}
-        self._truth: dict[tuple[str, str, str], np.ndarray] = {}
-
-    def observe(self, avatar: str, execution: str, view: str, seed: int) -> np.ndarray:
-        """Keypoints (n, 25, 3) as OpenPose would report them (jitter frozen over exact holds)."""
-        key = (avatar, execution, view, seed)
-        if key not in self._cache:
-            p = self.protocol
-            X = generate(avatar, execution, view, n_frames=p.n_frames, jitter_px=p.jitter_px, seed=seed)
-            if p.freeze_holds and p.jitter_px > 0:
-                clean = generate(avatar, execution, view, n_frames=p.n_frames)
-                held = np.all(clean[1:] == clean[:-1], axis=(1, 2))
-                for t in np.flatnonzero(held) + 1:  # in order, so a long hold copies its first frame
-                    X[t] = X[t - 1]
-            self._cache[key] = X
-        return self._cache[key]
-
-    def train(self) -> np.ndarray:
-        return self.observe(self.protocol.expert, "correct", "centered", self.protocol.train_seed)
-
-    def baseline(self, avatar: str) -> np.ndarray:
-        return self.observe(avatar, "correct", "centered", self.protocol.baseline_seed)
-
-    def test(self, avatar: str, execution: str, view: str = "centered") -> np.ndarray:
-        return self.observe(avatar, execution, view, self.protocol.test_seed)
-
-    def truth(self, avatar: str, execution: str, view: str) -> np.ndarray:
-        """Ground-truth joint status (25,) bool: red in >= flag_fraction of the frames."""
-        key = (avatar, execution, view)
-        if key not in self._truth:
-            red = ground_truth(avatar, execution, view, n_frames=self.protocol.n_frames)["red_frames"]
-            self._truth[key] = red.mean(axis=0) >= self.protocol.flag_fraction
-        return self._truth[key]
-
-
-def per_joint(errors: np.ndarray) -> dict[str, Any]:
-    """Mean error per joint over frames and its average over joints, rounded for the tables."""
-    means = np.nanmean(errors, axis=0)
-    return {"joints": {name: round(float(means[j]), 3) for j, name in enumerate(JOINTS)},
-            "average": round(float(np.nanmean(means)), 3)}
 
 
 # ------------------------------------------------------------ Tables 1 and 2: prediction
@@ -239,7 +156,7 @@ def _prediction(label: str, observed: np.ndarray, predicted: np.ndarray, params:
     return Prediction(label, predicted, errors, red_joints(errors, params))
 
 
-def motion_prediction(obs: Observations, progress: Progress | None = None) -> tuple[dict[str, Any], dict[str, Any],
+def motion_prediction(obs: Source, progress: Progress | None = None) -> tuple[dict[str, Any], dict[str, Any],
                                                                                    dict[str, Prediction]]:
     """Tables 1 and 2. Returns (table1, table2, predictions by label for the figures)."""
     p = obs.protocol
@@ -286,7 +203,7 @@ def motion_prediction(obs: Observations, progress: Progress | None = None) -> tu
 
 
 # ----------------------------------------------------- Tables 3 and 4: continual learning
-def accuracy(model: SubnodeGWR, obs: Observations, avatar: str, execution: str, view: str,
+def accuracy(model: SubnodeGWR, obs: Source, avatar: str, execution: str, view: str,
              user: str | None) -> tuple[float, str | None]:
     """Fraction of joints whose flagged status equals the ground truth; and the followed user."""
     p = obs.protocol
@@ -311,26 +228,7 @@ def joint_verdicts(score: SequenceScore, params: GWRParams) -> np.ndarray:
     return flagged
 
 
-def summarise(per_avatar: dict[str, dict[str, float]], executions: Sequence[str]) -> dict[str, Any]:
-    """Table 3's shape: per avatar × execution, mean and sample std over avatars per execution."""
-    A = np.array([[per_avatar[a][e] for e in executions] for a in per_avatar])
-    std = A.std(axis=0, ddof=1) if len(A) > 1 else np.zeros(len(executions))
-    return {"avatars": {a: {e: round(v, 3) for e, v in row.items()} for a, row in per_avatar.items()},
-            "average": {e: round(float(m), 3) for e, m in zip(executions, A.mean(axis=0))},
-            "std": {e: round(float(s), 3) for e, s in zip(executions, std)},
-            "overall": round(float(A.mean()), 4)}
-
-
-def view_summary(per_avatar: dict[str, dict[str, float]], executions: Sequence[str]) -> dict[str, Any]:
-    """Table 4's column: per execution mean over avatars, then mean and std over executions."""
-    means = np.array([np.mean([per_avatar[a][e] for a in per_avatar]) for e in executions])
-    out: dict[str, Any] = {e: round(float(m), 3) for e, m in zip(executions, means)}
-    out["average"] = round(float(means.mean()), 4)
-    out["std"] = round(float(means.std(ddof=1)) if len(means) > 1 else 0.0, 3)
-    return out
-
-
-def continual_learning(cfg: SubnodeConfig, obs: Observations,
+def continual_learning(cfg: SubnodeConfig, obs: Source,
                        progress: Progress | None = None) -> dict[str, Any]:
     """Tables 3 and 4 and the forgetting check for one configuration."""
     p = obs.protocol
@@ -351,7 +249,7 @@ def continual_learning(cfg: SubnodeConfig, obs: Observations,
     enrolments: dict[str, Any] = {}
     for avatar in p.avatars:  # the expert first: its model is the trained network itself
         if avatar != p.expert:
-            result = model.learn_user(avatar, obs.baseline(avatar))
+            result = learn(model, avatar, obs.baseline(avatar))
             enrolments[avatar] = {"triggered": result.triggered,
                                   "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3),
                                   "selected_before": result.selected_user}
@@ -385,10 +283,11 @@ def continual_learning(cfg: SubnodeConfig, obs: Observations,
 
 
 def n_work_units(protocol: Protocol) -> int:
-    """Units of the progress bar: 1 for Tables 1-2, one per scored sequence for Tables 3-4."""
+    """Units of the progress bar: 1 for Tables 1-2, one per scored sequence for Tables 3-4 and DTW."""
     p = protocol
     per_config = len(p.avatars) * len(p.executions) * (1 + len(p.views))
-    return 1 + len(CONFIGS) * per_config
+    per_dtw = len(p.avatars) * len(p.executions) * len(p.views)
+    return 1 + len(CONFIGS) * per_config + len(DTW_REFERENCES) * per_dtw
 
 
 @dataclass
@@ -400,14 +299,20 @@ class Results:
     observed: np.ndarray  # the expert's test sequence, (n, 25, 3)
 
 
-def run_experiments(protocol: Protocol | None = None, progress: Progress | None = None) -> Results:
-    """All four experiments; ``tables`` is what ``DIR/tables.json`` holds."""
-    p = (protocol or Protocol()).check()
+def run_experiments(protocol: Protocol | None = None, progress: Progress | None = None,
+                    source: Source | None = None) -> Results:
+    """All four experiments and the DTW baseline; ``tables`` is what ``DIR/tables.json`` holds.
+
+    ``source`` is where the keypoints come from (default: generated in memory under ``protocol``).
+    """
+    obs = source if source is not None else Observations((protocol or Protocol()).check())
+    p = obs.protocol
     started = time.perf_counter()
-    obs = Observations(p)
     table1, table2, predictions = motion_prediction(obs, progress)
     configs = {c.name: continual_learning(c, obs, progress) for c in CONFIGS}
+    dtw = {ref: dtw_tables(obs, reference=ref, progress=progress) for ref in DTW_REFERENCES}
     tables = {
+        "source": obs.describe(),
         "protocol": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(p).items()},
         "table1": table1, "table2": table2,
         "table3": configs[IMPROVED]["table3"], "table3_paper": configs[PAPER]["table3"],
@@ -415,7 +320,9 @@ def run_experiments(protocol: Protocol | None = None, progress: Progress | None 
         "forgetting": {name: c["forgetting"]["max_abs_change"] for name, c in configs.items()},
         "headline": IMPROVED, "paper_faithful": PAPER,
         "configs": configs,
+        "dtw": dtw,
     }
+    tables["source"] = obs.describe()  # again: reading the data may have found takes missing
     tables["wall_time_s"] = round(time.perf_counter() - started, 2)
     logger.info("experiments done in %.1f s", tables["wall_time_s"])
     return Results(tables, predictions, obs.test(p.expert, "correct", "centered"))

@@ -90,6 +90,8 @@ def figure_predictions(path: Path, observed: np.ndarray, rows: list[tuple[str, n
     Observed (OpenPose-like) skeleton green, prediction blue, red where the joint's error
     exceeds ``d_t,pose`` (drawn on the prediction).
     """
+    if max(frames) >= len(observed):  # a shorter sequence: the same fractions of it
+        frames = tuple(sorted({round(f * (len(observed) - 1) / max(frames)) for f in frames}))
     fig, axes = plt.subplots(len(rows), len(frames), figsize=(2.2 * len(frames), 1.7 * len(rows) + 0.3),
                              squeeze=False)
     for r, (label, predicted, red) in enumerate(rows):

@@ -24,9 +24,11 @@ from sim.dataset import (
     EXECUTIONS,
     GROUND_TRUTH_FILE,
     MANIFEST_FILE,
+    TAKE_SEEDS,
     VIEWS,
     generate,
     ground_truth,
+    observed_keypoints,
 )
 from sim.kinematics import Posture, skeleton
 from sim.motions import squat_progress
@@ -249,7 +251,11 @@ def test_coach_dataset_writes_the_folder_layout_manifest_and_ground_truth(tmp_pa
     assert manifest["avatars"]["02"]["height_m"] == pytest.approx(AVATARS["02"].height_m, abs=1e-4)
     assert manifest["executions"] == list(EXECUTIONS) and manifest["views"] == list(VIEWS)
     assert manifest["seed"] == 5 and manifest["n_frames"] == 20
-    assert len(manifest["sequences"]) == 2 * 6 * 4
+    assert manifest["takes"] == {"training": 5, "enrolment": 6, "test": 7}
+    takes = [s["take"] for s in manifest["sequences"]]
+    assert takes.count("test") == 2 * 6 * 4 and takes.count("enrolment") == 2 and takes.count("training") == 1
+    for s in manifest["sequences"]:
+        assert len(read_sequence(out / s["path"])) == 20
     for a in ("01", "02"):
         for e in EXECUTIONS:
             for v in VIEWS:
@@ -262,18 +268,23 @@ def test_coach_dataset_writes_the_folder_layout_manifest_and_ground_truth(tmp_pa
                 assert truth["red"] == expected["red"]
                 assert np.array_equal(np.array(truth["red_frames"], dtype=bool), expected["red_frames"])
                 assert truth["joints"] == list(JOINTS)
-    assert "48 sequences" in capsys.readouterr().out
+    assert "51 sequences" in capsys.readouterr().out
 
 
-def test_coach_dataset_jitter_reaches_the_files(tmp_path):
+def test_coach_dataset_jitter_reaches_the_files_one_draw_per_take(tmp_path):
     out = tmp_path / "ds"
-    args = ["dataset", "--out", str(out), "--avatars", "03", "--executions", "head", "--views", "centered",
+    args = ["dataset", "--out", str(out), "--avatars", "03", "--executions", "correct", "--views", "centered",
             "--frames", "20", "--jitter", "1.0"]
     assert main(args) == 0
-    seq = read_sequence(out / "03" / "head" / "centered")
-    np.testing.assert_allclose(seq.keypoints, generate("03", "head", "centered", n_frames=20, jitter_px=1.0),
-                               atol=1e-6)
-    assert not np.allclose(seq.keypoints, generate("03", "head", "centered", n_frames=20))
+    test = read_sequence(out / "03" / "correct" / "centered").keypoints
+    enrolment = read_sequence(out / "enrolment" / "03" / "correct" / "centered").keypoints
+    np.testing.assert_allclose(test, observed_keypoints("03", "correct", "centered", n_frames=20, jitter_px=1.0,
+                                                        seed=TAKE_SEEDS["test"]), atol=1e-6)
+    np.testing.assert_allclose(enrolment, observed_keypoints("03", "correct", "centered", n_frames=20, jitter_px=1.0,
+                                                             seed=TAKE_SEEDS["enrolment"]), atol=1e-6)
+    assert not np.allclose(test, generate("03", "correct", "centered", n_frames=20))
+    assert not np.allclose(test, enrolment)
+    assert np.array_equal(test[0], test[1])  # the standing hold is observed as held
 
 
 def test_coach_dataset_bad_input_is_one_line_and_exit_2(tmp_path, capsys):

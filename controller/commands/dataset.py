@@ -1,8 +1,9 @@
-"""``coach dataset``: write the simulated Virtual-Squat dataset as OpenPose JSON folders."""
+"""``coach dataset``: write the Virtual-Squat dataset as OpenPose JSON folders (simulated or MediaPipe)."""
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -11,10 +12,14 @@ from tqdm import tqdm
 
 from sim.avatars import AVATAR_IDS
 from sim.camera import VIEWS
-from sim.dataset import MANIFEST_FILE, N_FRAMES, write_dataset
+from sim.dataset import MANIFEST_FILE, N_FRAMES, recordings, write_dataset
+from sim.estimated import ESTIMATORS, SENSOR_NOISE
 from sim.motions import EXECUTIONS, MIN_FRAMES
+from sim.rendered_dataset import write_rendered_dataset
 
 logger = logging.getLogger(__name__)
+
+NO_ESTIMATOR = "none"
 
 
 def _names(kind: str, known: tuple[str, ...]) -> Callable[[str], list[str]]:
@@ -30,11 +35,17 @@ def _names(kind: str, known: tuple[str, ...]) -> Callable[[str], list[str]]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dataset", help="write the simulated Virtual-Squat dataset (OpenPose JSON)",
-                       description="Render avatars x executions x views as OpenPose --write_json folders "
-                                   "DIR/<avatar>/<execution>/<view>/ with a ground_truth.json each, "
-                                   f"and DIR/{MANIFEST_FILE}.")
+    p = sub.add_parser("dataset", help="write the Virtual-Squat dataset (OpenPose JSON), simulated or seen by MediaPipe",
+                       description="Write avatars x executions x views as OpenPose --write_json folders "
+                                   "DIR/<avatar>/<execution>/<view>/ with a ground_truth.json each, the "
+                                   "expert's training take in DIR/training/ and each avatar's enrolment take "
+                                   f"in DIR/enrolment/, and DIR/{MANIFEST_FILE} last. With --estimator mediapipe "
+                                   "every frame is rendered and MediaPipe reports the keypoints; finished "
+                                   "sequences are kept and not redone, so an interrupted run resumes.")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    p.add_argument("--estimator", choices=(NO_ESTIMATOR, *ESTIMATORS), default=NO_ESTIMATOR,
+                   help="'none': the simulated keypoints (default); 'mediapipe': render the frames and run "
+                        "MediaPipe BlazePose over them (needs the [camera] extra)")
     p.add_argument("--avatars", type=_names("avatar", AVATAR_IDS), default=list(AVATAR_IDS),
                    help="comma-separated avatar ids (default: all, 01..10)")
     p.add_argument("--executions", type=_names("execution", EXECUTIONS), default=list(EXECUTIONS),
@@ -43,8 +54,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated views (default: all, {','.join(VIEWS)})")
     p.add_argument("--frames", type=int, default=N_FRAMES, help=f"frames per sequence (default {N_FRAMES})")
     p.add_argument("--jitter", type=float, default=0.0, metavar="PX",
-                   help="gaussian keypoint jitter in pixels, like OpenPose's (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the jitter (default 0)")
+                   help="simulated keypoints: gaussian jitter in pixels, like OpenPose's (default 0)")
+    p.add_argument("--iid-jitter", action="store_true",
+                   help="simulated keypoints: jitter drawn in every frame, held poses included (default: "
+                        "frozen over bit-identical held frames, as OpenPose on a rendered video)")
+    p.add_argument("--sensor-noise", type=float, default=SENSOR_NOISE, metavar="GREY",
+                   help=f"--estimator: the camera's pixel noise, sd in grey levels (default {SENSOR_NOISE})")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="--estimator: processes rendering and estimating at once (default: up to 2 cores)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the jitter or sensor noise; take t uses seed + its offset (default 0)")
     p.set_defaults(func=run)
 
 
@@ -53,13 +72,26 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--frames {args.frames}: must be at least {MIN_FRAMES}")
     if not args.jitter >= 0:
         raise ValueError(f"--jitter {args.jitter}: must be a number >= 0")
+    if not args.sensor_noise >= 0:
+        raise ValueError(f"--sensor-noise {args.sensor_noise}: must be a number >= 0")
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be at least 1")
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out}: exists and is not a folder")
-    total = len(args.avatars) * len(args.executions) * len(args.views)
-    with tqdm(total=total, unit="seq", disable=not sys.stderr.isatty()) as bar:
-        manifest = write_dataset(args.out, avatars=args.avatars, executions=args.executions, views=args.views,
-                                 n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
-                                 progress=lambda _name: bar.update())
+    total = len(recordings(args.avatars, args.executions, args.views))
+    with tqdm(total=total, unit="seq", file=sys.stderr, disable=None) as bar:
+        if args.estimator == NO_ESTIMATOR:
+            manifest = write_dataset(args.out, avatars=args.avatars, executions=args.executions, views=args.views,
+                                     n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
+                                     freeze_holds=not args.iid_jitter, progress=lambda _name: bar.update())
+            detail = ""
+        else:
+            manifest, figures = write_rendered_dataset(
+                args.out, avatars=args.avatars, executions=args.executions, views=args.views, n_frames=args.frames,
+                seed=args.seed, noise_sd=args.sensor_noise, estimator=args.estimator, workers=args.workers,
+                progress=bar.update)
+            detail = (f" ({figures['estimated']} rendered and estimated by {args.estimator} in "
+                      f"{figures['wall_s']:.1f} s with {figures['workers']} worker(s), {figures['cached']} cached)")
     logger.info("dataset: %d sequences, manifest %s", total, manifest)
-    print(f"wrote {total} sequences of {args.frames} frames to {args.out} ({manifest.name})")
+    print(f"wrote {total} sequences of {args.frames} frames to {args.out}{detail} ({manifest.name})")
     return 0
