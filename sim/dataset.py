@@ -19,23 +19,27 @@ Because every error changes one posture parameter only (:mod:`sim.motions`), a j
 not red has a deviation of exactly 0, never a value just under the threshold; ``speed`` shifts
 the timing, so all joints that move in the squat deviate, and are red where they move > 5 px.
 
-On disk (``coach dataset``)::
+Every performance the experiments use is recorded in three *takes*, each its own noise draw
+(:data:`TAKE_SEEDS`): the expert's training take, each avatar's enrolment take (the correct
+execution, centred) and the test takes. On disk (``coach dataset``, :mod:`sim.dataset_folder`)::
 
-    DIR/manifest.json                      avatars and measurements, executions, views, frames, seed
-    DIR/<avatar>/<execution>/<view>/       one OpenPose JSON per frame (adapters.openpose)
+    DIR/manifest.json                      avatars and measurements, executions, views, frames, seeds,
+                                           the estimator if any; written last
+    DIR/<avatar>/<execution>/<view>/       test take: one OpenPose JSON per frame (adapters.openpose)
     DIR/<avatar>/<execution>/<view>/ground_truth.json
+    DIR/training/<expert>/correct/centered/, DIR/enrolment/<avatar>/correct/centered/
+    DIR/lifelike/<variant>/<avatar>/<execution>/centered/   with --lifelike (sim.lifelike_dataset)
 """
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from adapters.openpose import write_sequence
 from gwr.body25 import JOINTS, N_JOINTS
 from gwr.params import GWRParams
 from gwr.store import atomic_write_bytes
@@ -48,6 +52,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "AVATAR_IDS",
+    "TAKE_SEEDS",
     "CAMERA",
     "EXECUTIONS",
     "GROUND_TRUTH_FILE",
@@ -56,7 +61,8 @@ __all__ = [
     "VIEWS",
     "generate",
     "ground_truth",
-    "write_dataset",
+    "observed_keypoints",
+    "recordings",
 ]
 
 CAMERA = PinholeCamera()
@@ -224,39 +230,3 @@ def manifest(*, name: str, avatars: list[str], executions: list[str], views: lis
         **extra,
         "sequences": sequences,
     }
-
-
-def write_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS, executions: Iterable[str] = EXECUTIONS,
-                  views: Iterable[str] = VIEWS, n_frames: int = N_FRAMES, jitter_px: float = 0.0,
-                  seed: int = 0, freeze_holds: bool = True,
-                  progress: Callable[[str], None] | None = None) -> Path:
-    """Write every recording (:func:`recordings`) as OpenPose JSON plus its ground truth, then the manifest.
-
-    Take ``t`` is drawn with jitter seed ``seed + TAKE_SEEDS[t]``, so ``seed=0`` gives the noise draws
-    of the in-memory experiments. The manifest is written last, so its presence marks a complete
-    dataset. Returns its path.
-    """
-    avatars, executions, views = list(avatars), list(executions), list(views)
-    check_names(avatars, executions, views)
-    out = Path(out)
-    (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until written again, last
-    sequences = []
-    for rec in recordings(avatars, executions, views):
-        a, e, v = rec["avatar"], rec["execution"], rec["view"]
-        folder = out / rec["path"]
-        folder.mkdir(parents=True, exist_ok=True)
-        keypoints = observed_keypoints(a, e, v, n_frames=n_frames, jitter_px=jitter_px,
-                                       seed=seed + TAKE_SEEDS[rec["take"]], freeze_holds=freeze_holds)
-        write_sequence(folder, keypoints)
-        write_json_atomic(folder / GROUND_TRUTH_FILE, ground_truth_json(
-            ground_truth(a, e, v, n_frames=n_frames)), indent=None)
-        sequences.append({**rec, "n_frames": n_frames})
-        if progress is not None:
-            progress(rec["path"])
-    doc = manifest(name="Virtual-Squat (simulated keypoints)", avatars=avatars, executions=executions,
-                   views=views, n_frames=n_frames, seed=seed, sequences=sequences,
-                   jitter_px=jitter_px, freeze_holds=freeze_holds, estimator=None)
-    path = out / MANIFEST_FILE
-    write_json_atomic(path, doc)
-    logger.info("wrote %d sequences to %s", len(sequences), out)
-    return path

@@ -40,8 +40,10 @@ from sim.tables import joint_accuracy, summarise, view_summary
 
 logger = logging.getLogger(__name__)
 
-TOO_FAST_TEMPO = 1.3
-"""The DTW baseline's tempo rule: a rep this much faster than the reference is too fast."""
+TOO_FAST_TEMPO = 1.5
+"""The DTW baseline's tempo rule: a rep this much faster than the reference is too fast (between the
+lifelike variants' fastest correct tempo, 1.4, and the speed error's, 1/0.6; the model's own
+``too_fast_tempo`` parameter when it has one)."""
 ACTIVE_FRACTION = 0.15
 """A frame is in the rep when its distance from the standing pose exceeds this fraction of the
 largest distance in the sequence."""
@@ -129,7 +131,8 @@ def dtw_score(attempt: np.ndarray, reference: np.ndarray, params: GWRParams | No
     red = red_joints(errors, params)
     flagged = red.mean(axis=0) >= flag_fraction
     tempo = active_span(reference, reference_fps) / active_span(attempt, fps)
-    return DTWScore(errors, red, flagged, path, float(tempo), bool(tempo > TOO_FAST_TEMPO))
+    limit = float(getattr(params, "too_fast_tempo", TOO_FAST_TEMPO))
+    return DTWScore(errors, red, flagged, path, float(tempo), bool(tempo > limit))
 
 
 def dtw_tables(obs: Source, *, reference: str = "own", progress: Callable[[int], None] | None = None

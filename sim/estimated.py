@@ -67,7 +67,9 @@ class RenderJob:
 
     ``joints`` (n, 25, 3) are world coordinates placed in the view (what :class:`BodyRenderer`
     draws); ``ground_truth`` is written beside the keypoints as ``ground_truth.json``; ``meta``
-    goes into ``sequence.json`` (take, execution, view, frame rate, stamps...).
+    goes into ``sequence.json`` (take, execution, view, frame rate...). ``faults`` (n, 25, 3), when
+    given, are put on the estimator's keypoints: a pixel offset ``dx, dy`` and 1 (kept) or 0 (the
+    joint reported missing), an estimator worse than MediaPipe on clean renders.
     """
 
     path: str
@@ -78,6 +80,7 @@ class RenderJob:
     ground_truth: dict[str, Any] = field(repr=False)
     noise_sd: float = SENSOR_NOISE
     meta: dict[str, Any] = field(default_factory=dict)
+    faults: np.ndarray | None = field(default=None, repr=False)
 
 
 def estimator_info(name: str = "mediapipe") -> dict[str, Any]:
@@ -110,6 +113,8 @@ def content_key(job: RenderJob, estimator: dict[str, Any]) -> str:
     doc = {"joints": _digest(joints.tobytes()), "shape": list(joints.shape), "camera": job.camera.to_dict(),
            "avatar": avatar.to_dict(), "appearance": asdict(appearance_for(avatar.id)),
            "noise": [job.noise_sd, list(job.noise_seed)], "render": _probe(job), "estimator": estimator}
+    if job.faults is not None:
+        doc["faults"] = _digest(np.ascontiguousarray(job.faults, dtype=np.float64).tobytes())
     return _digest(json.dumps(doc, sort_keys=True).encode())
 
 
@@ -121,14 +126,23 @@ def _with_sensor_noise(frame: np.ndarray, rng: np.random.Generator, sd: float) -
 
 
 def estimate_job(job: RenderJob) -> tuple[np.ndarray, float]:
-    """Render every frame, add sensor noise, run a fresh MediaPipe estimator: keypoints (n, 25, 3), seconds."""
+    """Render every frame, add sensor noise, run a fresh MediaPipe estimator, put on the job's faults:
+    keypoints (n, 25, 3) and the seconds rendering and estimating took."""
     renderer = BodyRenderer(job.avatar, job.camera)
     rng = np.random.default_rng(list(job.noise_seed))
     started = time.perf_counter()
     with MediaPipePoseEstimator() as estimator:
         keypoints = np.stack([estimator.estimate(_with_sensor_noise(renderer.render(j), rng, job.noise_sd))
                               for j in job.joints])
-    return keypoints, time.perf_counter() - started
+    seconds = time.perf_counter() - started
+    if job.faults is not None:
+        seen = keypoints[..., 2] > 0
+        keypoints[..., :2] += np.where(seen[..., None], job.faults[..., :2], 0.0)
+        keypoints[job.faults[..., 2] == 0] = 0.0
+        inside = ((keypoints[..., 0] >= 0) & (keypoints[..., 0] <= job.camera.width - 1)
+                  & (keypoints[..., 1] >= 0) & (keypoints[..., 1] <= job.camera.height - 1))
+        keypoints[~inside] = 0.0
+    return keypoints, seconds
 
 
 def _write_json(path: Path, doc: Any) -> None:

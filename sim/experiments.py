@@ -48,6 +48,7 @@ from gwr.scoring import SequenceScore
 from gwr.subnode import SubnodeGWR
 from sim.sources import HORIZONS, Observations, Protocol, Source
 from sim.dtw_baseline import dtw_tables
+from sim.lifelike_eval import lifelike_table
 from sim.scoring import judge, learn
 from sim.tables import joint_accuracy, per_joint, summarise, view_summary
 
@@ -282,12 +283,12 @@ def continual_learning(cfg: SubnodeConfig, obs: Source,
     }
 
 
-def n_work_units(protocol: Protocol) -> int:
-    """Units of the progress bar: 1 for Tables 1-2, one per scored sequence for Tables 3-4 and DTW."""
-    p = protocol
+def n_work_units(source: Source) -> int:
+    """Units of the progress bar: 1 for Tables 1-2, one per scored sequence for Tables 3-4, DTW, lifelike."""
+    p = source.protocol
     per_config = len(p.avatars) * len(p.executions) * (1 + len(p.views))
     per_dtw = len(p.avatars) * len(p.executions) * len(p.views)
-    return 1 + len(CONFIGS) * per_config + len(DTW_REFERENCES) * per_dtw
+    return 1 + len(CONFIGS) * per_config + len(DTW_REFERENCES) * per_dtw + len(source.lifelike())
 
 
 @dataclass
@@ -311,6 +312,7 @@ def run_experiments(protocol: Protocol | None = None, progress: Progress | None 
     table1, table2, predictions = motion_prediction(obs, progress)
     configs = {c.name: continual_learning(c, obs, progress) for c in CONFIGS}
     dtw = {ref: dtw_tables(obs, reference=ref, progress=progress) for ref in DTW_REFERENCES}
+    lifelike = lifelike_table(obs, config(IMPROVED).model, progress)
     tables = {
         "source": obs.describe(),
         "protocol": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(p).items()},
@@ -321,6 +323,7 @@ def run_experiments(protocol: Protocol | None = None, progress: Progress | None 
         "headline": IMPROVED, "paper_faithful": PAPER,
         "configs": configs,
         "dtw": dtw,
+        "lifelike": lifelike,
     }
     tables["source"] = obs.describe()  # again: reading the data may have found takes missing
     tables["wall_time_s"] = round(time.perf_counter() - started, 2)

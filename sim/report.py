@@ -16,6 +16,14 @@ from gwr.body25 import BONES, JOINTS  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
 from gwr.store import atomic_write_bytes  # noqa: E402
 from sim.experiments import GAMMA_TABLE2_HORIZON, IMPROVED, PAPER, Results  # noqa: E402
+from sim.report_baselines import (  # noqa: E402
+    dtw_md,
+    figure_lifelike,
+    figure_views,
+    lifelike_md,
+    noise_findings_md,
+    source_md,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -282,12 +290,13 @@ def protocol_md(tables: dict[str, Any]) -> list[str]:
     p = tables["protocol"]
     return [
         "## Protocol", "",
-        f"- Data: `sim.dataset.generate`, {len(p['avatars'])} avatars × {len(p['executions'])} executions × "
-        f"{len(p['views'])} views, {p['n_frames']} frames, jitter {p['jitter_px']} px (OpenPose-like). Distinct "
-        f"noise draws: expert training sequence seed {p['train_seed']}, enrolment baselines seed "
-        f"{p['baseline_seed']}, test sequences seed {p['test_seed']}."
+        f"- Data (see above): {len(p['avatars'])} avatars × {len(p['executions'])} executions × "
+        f"{len(p['views'])} views, {p['n_frames']} frames. Distinct noise draws (takes): expert training "
+        f"sequence seed {p['train_seed']}, enrolment baselines seed {p['baseline_seed']}, test sequences seed "
+        f"{p['test_seed']}."
         + (" The jitter is frozen over bit-identical held frames: identical rendered frames give identical "
-           "OpenPose keypoints, so a held pose is observed as held." if p["freeze_holds"] else ""),
+           "OpenPose keypoints, so a held pose is observed as held."
+           if p["freeze_holds"] and p["jitter_px"] else ""),
         "- Errors: the project's per-joint d_pose (`gwr.feedback.joint_errors`, with its alignment "
         "tolerance), in pixels of the 480×320 frame, for every architecture.",
         f"- Table 1: Gamma-GWR (K = 5) trained on avatar {p['expert']}'s correct centred sequence, tested on "
@@ -315,8 +324,11 @@ def protocol_md(tables: dict[str, Any]) -> list[str]:
 def report_md(tables: dict[str, Any]) -> str:
     imp, pap = tables["configs"][IMPROVED], tables["configs"][PAPER]
     t1 = tables["table1"]
-    lines = ["# Subnode-GWR experiments on the simulated Virtual-Squat dataset", "",
+    source = tables.get("source") or {}
+    seen = (f", seen by {source['estimator']['name']}" if source.get("estimator") else "")
+    lines = [f"# Subnode-GWR experiments on the Virtual-Squat dataset{seen}", "",
              "Every cell: ours (the paper's). Headline numbers:", ""]
+    dtw, life = tables.get("dtw") or {}, tables.get("lifelike")
     lines += _md_table(["", "ours", "paper"], [
         ["Table 1 average, horizons " + "/".join(map(str, t1["horizons"])), " / ".join(f"{v:.2f}" for v in t1["average"]),
          " / ".join(f"{v:.2f}" for v in PAPER_TABLE1_AVERAGE)],
@@ -330,8 +342,13 @@ def report_md(tables: dict[str, Any]) -> str:
         ["Table 3 mean, paper-faithful", f"{pap['table3']['overall']:.3f}", "0.899"],
         ["Table 4 mean over views, improved", f"{imp['table4_average']:.3f}", "0.880"],
         ["Table 4 mean over views, paper-faithful", f"{pap['table4_average']:.3f}", "0.880"],
+        *([["Table 3 mean / Table 4 mean, DTW baseline (own baseline)",
+            f"{dtw['own']['table3']['overall']:.3f} / {dtw['own']['table4_average']:.3f}", "-"]] if "own" in dtw else []),
+        *([["Lifelike accuracy, Subnode-GWR / DTW", f"{life['overall']['subnode']['all']:.3f} / "
+            f"{life['overall']['dtw']['all']:.3f}", "-"]] if life else []),
         ["wall time", f"{tables['wall_time_s']:.1f} s", "-"],
     ])
+    lines += source_md(tables)
     lines += protocol_md(tables)
     lines += ["## Table 1: Gamma-GWR, error (px) per number of predictions", ""] + table1_md(t1)
     lines += ["![Gamma-GWR looping](gamma_looping.png)", ""]
@@ -348,7 +365,11 @@ def report_md(tables: dict[str, Any]) -> str:
     lines += _md_table(["configuration", "trigger", "selection", "params", "Table 3 mean"]
                        + [f"T4 {v}" for v in views] + ["T4 mean", "forgetting"], _config_rows(tables["configs"]))
     lines += [f"- `{n}`: {c['description']}" for n, c in tables["configs"].items()] + [""]
+    lines += dtw_md(tables)
+    lines += ["![Subnode-GWR and DTW per view](views.png)", ""] if dtw else []
+    lines += lifelike_md(tables)
     lines += findings_md(tables)
+    lines += noise_findings_md(tables)
     return "\n".join(lines) + "\n"
 
 
@@ -369,5 +390,9 @@ def write_report(out: Path, results: Results) -> dict[str, Path]:
                   for k in (f"gamma_{GAMMA_TABLE2_HORIZON}", "episodic", "subnode")]
     paths["comparison"] = figure_predictions(out / "comparison.png", results.observed, comparison, params)
     paths["table3_heatmap"] = figure_heatmap(out / "table3_heatmap.png", tables)
+    for name, draw in (("views", figure_views), ("lifelike", figure_lifelike)):
+        drawn = draw(out / f"{name}.png", tables, _save)
+        if drawn is not None:
+            paths[name] = drawn
     logger.info("report written to %s", out)
     return paths

@@ -30,6 +30,8 @@ from sim.dataset import (
     observed_keypoints,
     take_path,
 )
+from sim.lifelike import get_variant
+from sim.lifelike_dataset import ALL_VARIANTS, lifelike_recordings, performance_of
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +54,7 @@ class Protocol:
     executions: tuple[str, ...] = EXECUTIONS
     views: tuple[str, ...] = VIEWS
     horizons: tuple[int, ...] = HORIZONS
+    variants: tuple[str, ...] = ALL_VARIANTS  # the lifelike table's (in memory); () for none
 
     def check(self) -> "Protocol":
         if self.expert not in self.avatars:
@@ -71,6 +74,8 @@ class Protocol:
             raise ValueError(f"flag_fraction={self.flag_fraction} must lie in (0, 1]")
         if not self.horizons or min(self.horizons) < 1:
             raise ValueError(f"horizons {self.horizons} must be positive")
+        for v in self.variants:
+            get_variant(v)
         return self
 
 
@@ -86,6 +91,8 @@ class LifelikeCase:
     fps: float
     truth_red: np.ndarray  # (25,) bool
     too_fast: bool
+    reps: list[tuple[int, int]]
+    tempos: list[float]
 
 
 class Source(TypingProtocol):
@@ -113,11 +120,12 @@ class Observations:
         self.protocol = protocol
         self._cache: dict[tuple[str, str, str, int], np.ndarray] = {}
         self._truth: dict[tuple[str, str, str], np.ndarray] = {}
+        self._lifelike: list[LifelikeCase] | None = None
 
     def describe(self) -> dict[str, Any]:
         p = self.protocol
         return {"kind": "simulated", "name": "Virtual-Squat (simulated keypoints, in memory)", "estimator": None,
-                "jitter_px": p.jitter_px, "freeze_holds": p.freeze_holds}
+                "jitter_px": p.jitter_px, "freeze_holds": p.freeze_holds, "lifelike_variants": list(p.variants)}
 
     def observe(self, avatar: str, execution: str, view: str, seed: int) -> np.ndarray:
         """Keypoints (n, 25, 3) as OpenPose would report them (jitter frozen over exact holds)."""
@@ -145,7 +153,16 @@ class Observations:
         return self._truth[key]
 
     def lifelike(self) -> list[LifelikeCase]:
-        return []
+        """The performances themselves (:func:`sim.lifelike.perform`), centred, the test take's seed."""
+        if self._lifelike is None:
+            p = self.protocol
+            self._lifelike = []
+            for rec in lifelike_recordings(p.avatars, p.executions, p.variants):
+                perf = performance_of(rec, 0)
+                self._lifelike.append(LifelikeCase(perf.avatar, perf.execution, rec["variant"], perf.keypoints,
+                                                   perf.stamps, perf.fps, perf.truth_red, perf.too_fast, perf.reps,
+                                                   perf.tempos))
+        return self._lifelike
 
 
 def read_manifest(folder: Path) -> dict[str, Any]:
@@ -186,11 +203,12 @@ class DatasetObservations:
             jitter_px=float(m.get("jitter_px") or 0.0), freeze_holds=bool(m.get("freeze_holds", True)),
             flag_fraction=flag_fraction, n_frames=int(m["n_frames"]), expert=str(m.get("expert", EXPERT)),
             avatars=tuple(avatars or m["avatars"]), executions=tuple(m["executions"]),
-            views=tuple(views or m["views"])).check()
+            views=tuple(views or m["views"]), variants=tuple((m.get("lifelike") or {}).get("variants", ()))).check()
         self._paths = {(s.get("take", "test"), s["avatar"], s["execution"], s["view"]): s["path"]
                        for s in m["sequences"] if "path" in s}
         self._cache: dict[str, np.ndarray] = {}
         self._truth: dict[tuple[str, str, str], np.ndarray] = {}
+        self._lifelike: list[LifelikeCase] | None = None
         self.fallbacks: list[str] = []
 
     def describe(self) -> dict[str, Any]:
@@ -243,4 +261,30 @@ class DatasetObservations:
         return self._truth[key]
 
     def lifelike(self) -> list[LifelikeCase]:
-        return []
+        """The dataset's lifelike performances (of the chosen avatars), with their ground truth."""
+        if self._lifelike is not None:
+            return self._lifelike
+        section = self.manifest.get("lifelike") or {}
+        out = []
+        for entry in section.get("sequences", []):
+            if entry.get("avatar") not in self.protocol.avatars:
+                continue
+            folder = self.folder / entry["path"]
+            try:
+                keypoints = read_sequence(folder).keypoints
+                truth = json.loads((folder / GROUND_TRUTH_FILE).read_text(encoding="utf-8"))
+                case = LifelikeCase(
+                    entry["avatar"], entry["execution"], entry["variant"], keypoints,
+                    np.asarray(truth["stamps"], dtype=np.float64), float(truth["fps"]),
+                    np.asarray(truth["red"], dtype=bool), bool(truth["too_fast"]),
+                    [tuple(r) for r in truth["reps"]], [float(t) for t in truth["tempos"]])
+            except OpenPoseError as exc:
+                raise ValueError(str(exc)) from None
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise ValueError(f"{folder / GROUND_TRUTH_FILE}: unreadable lifelike ground truth ({exc})") from None
+            if len(case.stamps) != len(keypoints) or case.truth_red.shape != (25,):
+                raise ValueError(f"{folder}: {len(keypoints)} frames but {len(case.stamps)} stamps, or "
+                                 f"'red' of shape {case.truth_red.shape}")
+            out.append(case)
+        self._lifelike = out
+        return out

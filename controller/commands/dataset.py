@@ -12,10 +12,11 @@ from tqdm import tqdm
 
 from sim.avatars import AVATAR_IDS
 from sim.camera import VIEWS
-from sim.dataset import MANIFEST_FILE, N_FRAMES, recordings, write_dataset
+from sim.dataset import MANIFEST_FILE, N_FRAMES
+from sim.dataset_folder import n_sequences, write_dataset, write_rendered_dataset
 from sim.estimated import ESTIMATORS, SENSOR_NOISE
 from sim.motions import EXECUTIONS, MIN_FRAMES
-from sim.rendered_dataset import write_rendered_dataset
+from sim.lifelike import VARIANTS
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated executions (default: all, {','.join(EXECUTIONS)})")
     p.add_argument("--views", type=_names("view", VIEWS), default=list(VIEWS),
                    help=f"comma-separated views (default: all, {','.join(VIEWS)})")
+    p.add_argument("--lifelike", action="store_true",
+                   help="also the lifelike performances (sim.lifelike: lead-in, tempo, pauses, reps, frame rates, "
+                        "scale, wobble) of every avatar and execution, centred, in DIR/lifelike/")
+    p.add_argument("--variants", type=_names("variant", tuple(VARIANTS)), default=list(VARIANTS),
+                   help=f"with --lifelike: comma-separated variants (default: all, {','.join(VARIANTS)})")
     p.add_argument("--frames", type=int, default=N_FRAMES, help=f"frames per sequence (default {N_FRAMES})")
     p.add_argument("--jitter", type=float, default=0.0, metavar="PX",
                    help="simulated keypoints: gaussian jitter in pixels, like OpenPose's (default 0)")
@@ -78,20 +84,22 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out}: exists and is not a folder")
-    total = len(recordings(args.avatars, args.executions, args.views))
+    variants = args.variants if args.lifelike else []
+    total = n_sequences(args.avatars, args.executions, args.views, variants)
     with tqdm(total=total, unit="seq", file=sys.stderr, disable=None) as bar:
         if args.estimator == NO_ESTIMATOR:
             manifest = write_dataset(args.out, avatars=args.avatars, executions=args.executions, views=args.views,
-                                     n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
+                                     variants=variants, n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
                                      freeze_holds=not args.iid_jitter, progress=lambda _name: bar.update())
             detail = ""
         else:
             manifest, figures = write_rendered_dataset(
-                args.out, avatars=args.avatars, executions=args.executions, views=args.views, n_frames=args.frames,
-                seed=args.seed, noise_sd=args.sensor_noise, estimator=args.estimator, workers=args.workers,
-                progress=bar.update)
+                args.out, avatars=args.avatars, executions=args.executions, views=args.views, variants=variants,
+                n_frames=args.frames, seed=args.seed, noise_sd=args.sensor_noise, estimator=args.estimator,
+                workers=args.workers, progress=bar.update)
             detail = (f" ({figures['estimated']} rendered and estimated by {args.estimator} in "
                       f"{figures['wall_s']:.1f} s with {figures['workers']} worker(s), {figures['cached']} cached)")
     logger.info("dataset: %d sequences, manifest %s", total, manifest)
-    print(f"wrote {total} sequences of {args.frames} frames to {args.out}{detail} ({manifest.name})")
+    lengths = f"{args.frames} frames each" + (", lifelike ones as long as they last" if variants else "")
+    print(f"wrote {total} sequences ({lengths}) to {args.out}{detail} ({manifest.name})")
     return 0

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                                        avatars=avatars or AVATAR_IDS, executions=EXECUTIONS,
                                        views=views or VIEWS).check())
     started = time.perf_counter()
-    with tqdm(total=n_work_units(source.protocol), unit="seq", file=sys.stderr, disable=None) as bar:
+    with tqdm(total=n_work_units(source), unit="seq", file=sys.stderr, disable=None) as bar:
         results = run_experiments(source=source, progress=bar.update)
     paths = write_report(args.out, results)
     t = results.tables
