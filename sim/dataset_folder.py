@@ -44,27 +44,37 @@ logger = logging.getLogger(__name__)
 
 
 def n_sequences(avatars: Iterable[str], executions: Iterable[str], views: Iterable[str],
-                variants: Iterable[str] = ()) -> int:
+                variants: Iterable[str] = (), lifelike_avatars: Iterable[str] | None = None) -> int:
     """How many sequences a dataset of these names holds (for a progress bar)."""
     avatars, executions = list(avatars), list(executions)
-    return len(recordings(avatars, executions, views)) + len(lifelike_recordings(avatars, executions, variants))
+    lifelike = avatars if lifelike_avatars is None else list(lifelike_avatars)
+    return len(recordings(avatars, executions, views)) + len(lifelike_recordings(lifelike, executions, variants))
 
 
-def _start(out: Path, avatars: list[str], executions: list[str], views: list[str], variants: list[str]) -> None:
+def _start(out: Path, avatars: list[str], executions: list[str], views: list[str], variants: list[str],
+           lifelike_avatars: Iterable[str] | None) -> list[str]:
+    """Checks the names, removes the manifest; returns the avatars of the lifelike performances."""
     check_names(avatars, executions, views)
-    lifelike_recordings(avatars, executions, variants)  # checks the variants' names
+    lifelike = avatars if lifelike_avatars is None else list(lifelike_avatars)
+    outside = [a for a in lifelike if a not in avatars]
+    if outside:
+        raise ValueError(f"lifelike avatars {', '.join(outside)} are not among the dataset's avatars "
+                         f"{','.join(avatars)} (their enrolment take is needed)")
+    lifelike_recordings(lifelike, executions, variants)  # checks the variants' names
     out.mkdir(parents=True, exist_ok=True)
     (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until written again, last
+    return lifelike
 
 
 def write_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS, executions: Iterable[str] = EXECUTIONS,
-                  views: Iterable[str] = VIEWS, variants: Iterable[str] = (), n_frames: int = N_FRAMES,
+                  views: Iterable[str] = VIEWS, variants: Iterable[str] = (),
+                  lifelike_avatars: Iterable[str] | None = None, n_frames: int = N_FRAMES,
                   jitter_px: float = 0.0, seed: int = 0, freeze_holds: bool = True,
                   progress: Callable[[str], None] | None = None) -> Path:
     """Write every recording as simulated OpenPose JSON plus its ground truth, then the manifest; its path."""
     avatars, executions, views, variants = list(avatars), list(executions), list(views), list(variants)
     out = Path(out)
-    _start(out, avatars, executions, views, variants)
+    lifelike_of = _start(out, avatars, executions, views, variants, lifelike_avatars)
     sequences = []
     for rec in recordings(avatars, executions, views):
         a, e, v = rec["avatar"], rec["execution"], rec["view"]
@@ -77,7 +87,7 @@ def write_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS, executions:
         sequences.append({**rec, "n_frames": n_frames})
         if progress is not None:
             progress(rec["path"])
-    lifelike = write_lifelike_keypoints(out, avatars, executions, variants, seed=seed, progress=progress)
+    lifelike = write_lifelike_keypoints(out, lifelike_of, executions, variants, seed=seed, progress=progress)
     doc = manifest(name="Virtual-Squat (simulated keypoints)", avatars=avatars, executions=executions,
                    views=views, n_frames=n_frames, seed=seed, sequences=sequences,
                    jitter_px=jitter_px, freeze_holds=freeze_holds, estimator=None,
@@ -104,7 +114,8 @@ def virtual_squat_jobs(avatars: Iterable[str], executions: Iterable[str], views:
 
 def write_rendered_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS,
                            executions: Iterable[str] = EXECUTIONS, views: Iterable[str] = VIEWS,
-                           variants: Iterable[str] = (), n_frames: int = N_FRAMES, seed: int = 0,
+                           variants: Iterable[str] = (), lifelike_avatars: Iterable[str] | None = None,
+                           n_frames: int = N_FRAMES, seed: int = 0,
                            noise_sd: float = SENSOR_NOISE, estimator: str = "mediapipe", workers: int = 1,
                            progress: Callable[[int], None] | None = None) -> tuple[Path, dict[str, Any]]:
     """Render and estimate every recording not cached yet, then write the manifest (last).
@@ -115,9 +126,9 @@ def write_rendered_dataset(out: Path, *, avatars: Iterable[str] = AVATAR_IDS,
     if not noise_sd >= 0:
         raise ValueError(f"sensor noise {noise_sd} must be a number >= 0")
     out = Path(out)
-    _start(out, avatars, executions, views, variants)
+    lifelike_of = _start(out, avatars, executions, views, variants, lifelike_avatars)
     squat = virtual_squat_jobs(avatars, executions, views, n_frames=n_frames, seed=seed, noise_sd=noise_sd)
-    lifelike = lifelike_jobs(avatars, executions, variants, seed=seed, noise_sd=noise_sd)
+    lifelike = lifelike_jobs(lifelike_of, executions, variants, seed=seed, noise_sd=noise_sd)
     run = write_jobs(out, squat + lifelike, estimator=estimator, workers=workers, progress=progress)
     records = run["records"]
     sequences = [{**{k: job.meta[k] for k in ("take", "avatar", "execution", "view")}, "path": job.path,

@@ -205,12 +205,14 @@ def motion_prediction(obs: Source, progress: Progress | None = None) -> tuple[di
 
 # ----------------------------------------------------- Tables 3 and 4: continual learning
 def accuracy(model: SubnodeGWR, obs: Source, avatar: str, execution: str, view: str,
-             user: str | None) -> tuple[float, str | None]:
-    """Fraction of joints whose flagged status equals the ground truth; and the followed user."""
-    p = obs.protocol
-    score = model.score(obs.test(avatar, execution, view), user=user, flag_fraction=p.flag_fraction)
-    return float(np.mean(joint_verdicts(score, model.params_) == obs.truth(avatar, execution, view))), \
-        score.selected_user
+             user: str | None, tempo: list[tuple[str, bool]] | None = None) -> tuple[float, str | None]:
+    """Fraction of joints whose flagged status (:func:`joint_verdicts`) equals the ground truth; and
+    the followed user. ``tempo`` collects ``(execution, too_fast)`` of every verdict with reps."""
+    verdict = judge(model, obs.test(avatar, execution, view), user=user, flag_fraction=obs.protocol.flag_fraction)
+    if verdict.too_fast is not None and tempo is not None:
+        tempo.append((execution, verdict.too_fast))
+    flagged = joint_verdicts(verdict.score, model.params_) if verdict.n_reps is not None else verdict.flagged
+    return joint_accuracy(flagged, obs.truth(avatar, execution, view)), verdict.selected_user
 
 
 def joint_verdicts(score: SequenceScore, params: GWRParams) -> np.ndarray:
@@ -229,6 +231,16 @@ def joint_verdicts(score: SequenceScore, params: GWRParams) -> np.ndarray:
     return flagged
 
 
+def tempo_summary(verdicts: list[tuple[str, bool]]) -> dict[str, Any] | None:
+    """Share of ``speed`` performances called too fast, and of the others called too fast (wrongly)."""
+    if not verdicts:
+        return None
+    speed = [f for e, f in verdicts if e == "speed"]
+    other = [f for e, f in verdicts if e != "speed"]
+    return {"speed_too_fast": round(float(np.mean(speed)), 4) if speed else None,
+            "others_too_fast": round(float(np.mean(other)), 4) if other else None}
+
+
 def continual_learning(cfg: SubnodeConfig, obs: Source,
                        progress: Progress | None = None) -> dict[str, Any]:
     """Tables 3 and 4 and the forgetting check for one configuration."""
@@ -237,10 +249,12 @@ def continual_learning(cfg: SubnodeConfig, obs: Source,
     def user_of(avatar: str) -> str | None:
         return None if avatar == p.expert else avatar
 
+    tempo: list[tuple[str, bool]] = []
+
     def score_all(avatar: str, view: str) -> tuple[dict[str, float], dict[str, str | None]]:
         accs, followed = {}, {}
         for e in p.executions:
-            accs[e], followed[e] = accuracy(model, obs, avatar, e, view, user_of(avatar))
+            accs[e], followed[e] = accuracy(model, obs, avatar, e, view, user_of(avatar), tempo)
         if progress:
             progress(len(p.executions))
         return accs, followed
@@ -280,6 +294,7 @@ def continual_learning(cfg: SubnodeConfig, obs: Source,
                        if earlier else None,
                        "followed_after_last": followed_final},
         "enrolments": enrolments,
+        "too_fast": tempo_summary(tempo),
     }
 
 

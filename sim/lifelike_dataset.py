@@ -40,13 +40,14 @@ def lifelike_path(variant: str, avatar: str, execution: str, view: str = LIFELIK
 
 def lifelike_recordings(avatars: Iterable[str], executions: Iterable[str],
                         variants: Iterable[str]) -> list[dict[str, str]]:
-    """Every lifelike performance a dataset holds: ``{variant, avatar, execution, view, path}``."""
+    """Every lifelike performance a dataset holds: ``{variant, avatar, execution, view, path}``, avatar by
+    avatar (so an interrupted run has whole avatars done)."""
     avatars, executions, variants = list(avatars), list(executions), list(variants)
     check_names(avatars, executions, [LIFELIKE_VIEW])
     for v in variants:
         get_variant(v)
     return [{"variant": v, "avatar": a, "execution": e, "view": LIFELIKE_VIEW, "path": lifelike_path(v, a, e)}
-            for v in variants for a in avatars for e in executions]
+            for a in avatars for v in variants for e in executions]
 
 
 def performance_of(rec: dict[str, str], seed: int) -> Performance:

@@ -58,6 +58,7 @@ class Verdict:
     too_fast: bool | None  # None: the model reports no reps
     n_reps: int | None
     selected_user: str | None
+    score: Any = None  # the model's own score object
 
 
 def _field(obj: Any, name: str, default: Any = None) -> Any:
@@ -71,4 +72,4 @@ def judge(model: SubnodeGWR, keypoints: np.ndarray, *, user: str | None = None, 
     flagged = np.array([score.joints[name].flagged for name in JOINTS], dtype=bool)
     reps = _field(score, "reps")
     too_fast = None if reps is None else any(bool(_field(r, "too_fast", False)) for r in reps)
-    return Verdict(flagged, too_fast, None if reps is None else len(reps), score.selected_user)
+    return Verdict(flagged, too_fast, None if reps is None else len(reps), score.selected_user, score)

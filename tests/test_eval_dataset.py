@@ -142,11 +142,10 @@ def test_eval_on_the_mediapipe_dataset_writes_every_table_dtw_and_the_lifelike_t
 
 
 def test_eval_on_a_keypoint_dataset_folder_equals_eval_in_memory(tmp_path):
-    write_dataset(tmp_path, avatars=["01", "04"], views=["centered", "rotated"], jitter_px=1.0,
-                  variants=["lead_in"])
+    names = dict(avatars=("01", "04"), executions=("correct", "arms", "speed"), views=("centered", "translated"))
+    write_dataset(tmp_path, **names, jitter_px=1.0, variants=["tempo_1.4"])
     on_disk = run_experiments(source=DatasetObservations(tmp_path)).tables
-    in_memory = run_experiments(source=Observations(Protocol(
-        avatars=("01", "04"), views=("centered", "rotated"), variants=("lead_in",)).check())).tables
+    in_memory = run_experiments(source=Observations(Protocol(**names, variants=("tempo_1.4",)).check())).tables
     assert on_disk["source"]["kind"] == "dataset" and in_memory["source"]["kind"] == "simulated"
     for key in ("table1", "table2", "configs", "dtw", "lifelike"):
         assert json.dumps(on_disk[key], sort_keys=True) == json.dumps(in_memory[key], sort_keys=True), key

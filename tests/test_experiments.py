@@ -10,7 +10,7 @@ from controller.cli import main
 from gwr.body25 import JOINTS
 from sim.experiments import IMPROVED, PAPER, Observations, Protocol, run_experiments
 
-REDUCED = dict(avatars=("01", "04", "09"), views=("centered", "rotated"))
+REDUCED = dict(avatars=("01", "04", "09"), views=("centered", "rotated"), variants=("lead_in", "tempo_1.25"))
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,8 @@ def test_training_baseline_and_test_are_distinct_noise_draws_with_holds_frozen()
 
 def test_eval_command_writes_tables_report_and_figures(tmp_path):
     out = tmp_path / "eval"
-    assert main(["eval", "--out", str(out), "--avatars", "01,04,09", "--views", "centered,rotated"]) == 0
+    assert main(["eval", "--out", str(out), "--avatars", "01,04,09", "--views", "centered,rotated",
+                 "--variants", "lead_in"]) == 0
     tables = json.loads((out / "tables.json").read_text())
     t1, t2, t3, t4 = (tables[k] for k in ("table1", "table2", "table3", "table4"))
     assert t1["horizons"] == [1, 5, 10, 25, 50, 100]

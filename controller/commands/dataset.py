@@ -58,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "scale, wobble) of every avatar and execution, centred, in DIR/lifelike/")
     p.add_argument("--variants", type=_names("variant", tuple(VARIANTS)), default=list(VARIANTS),
                    help=f"with --lifelike: comma-separated variants (default: all, {','.join(VARIANTS)})")
+    p.add_argument("--lifelike-avatars", type=_names("avatar", AVATAR_IDS), default=None,
+                   help="with --lifelike: comma-separated avatars performing them, among --avatars (default: all "
+                        "of --avatars)")
     p.add_argument("--frames", type=int, default=N_FRAMES, help=f"frames per sequence (default {N_FRAMES})")
     p.add_argument("--jitter", type=float, default=0.0, metavar="PX",
                    help="simulated keypoints: gaussian jitter in pixels, like OpenPose's (default 0)")
@@ -85,18 +88,19 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out}: exists and is not a folder")
     variants = args.variants if args.lifelike else []
-    total = n_sequences(args.avatars, args.executions, args.views, variants)
+    total = n_sequences(args.avatars, args.executions, args.views, variants, args.lifelike_avatars)
     with tqdm(total=total, unit="seq", file=sys.stderr, disable=None) as bar:
         if args.estimator == NO_ESTIMATOR:
             manifest = write_dataset(args.out, avatars=args.avatars, executions=args.executions, views=args.views,
-                                     variants=variants, n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
+                                     variants=variants, lifelike_avatars=args.lifelike_avatars,
+                                     n_frames=args.frames, jitter_px=args.jitter, seed=args.seed,
                                      freeze_holds=not args.iid_jitter, progress=lambda _name: bar.update())
             detail = ""
         else:
             manifest, figures = write_rendered_dataset(
                 args.out, avatars=args.avatars, executions=args.executions, views=args.views, variants=variants,
-                n_frames=args.frames, seed=args.seed, noise_sd=args.sensor_noise, estimator=args.estimator,
-                workers=args.workers, progress=bar.update)
+                lifelike_avatars=args.lifelike_avatars, n_frames=args.frames, seed=args.seed,
+                noise_sd=args.sensor_noise, estimator=args.estimator, workers=args.workers, progress=bar.update)
             detail = (f" ({figures['estimated']} rendered and estimated by {args.estimator} in "
                       f"{figures['wall_s']:.1f} s with {figures['workers']} worker(s), {figures['cached']} cached)")
     logger.info("dataset: %d sequences, manifest %s", total, manifest)

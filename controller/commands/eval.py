@@ -12,6 +12,7 @@ from tqdm import tqdm
 from controller.commands.dataset import _names
 from sim.dataset import AVATAR_IDS, EXECUTIONS, VIEWS
 from sim.experiments import IMPROVED, PAPER, n_work_units, run_experiments
+from sim.lifelike import VARIANTS
 from sim.report import write_report
 from sim.sources import DatasetObservations, Observations, Protocol
 
@@ -31,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated avatar ids, the expert 01 included (default: all)")
     p.add_argument("--views", type=_names("view", VIEWS), default=None,
                    help=f"comma-separated views, centered included (default: {','.join(VIEWS)})")
+    p.add_argument("--variants", type=_names("variant", tuple(VARIANTS)), default=list(VARIANTS),
+                   help="in memory: the lifelike variants of the lifelike table (default: all; a dataset "
+                        "brings its own)")
     p.add_argument("--jitter", type=float, default=Protocol.jitter_px, metavar="PX",
                    help=f"in memory: OpenPose-like keypoint jitter in pixels (default {Protocol.jitter_px})")
     p.add_argument("--iid-jitter", action="store_true",
@@ -53,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         source = Observations(Protocol(jitter_px=args.jitter, freeze_holds=not args.iid_jitter,
                                        avatars=avatars or AVATAR_IDS, executions=EXECUTIONS,
-                                       views=views or VIEWS).check())
+                                       views=views or VIEWS, variants=tuple(args.variants)).check())
     started = time.perf_counter()
     with tqdm(total=n_work_units(source), unit="seq", file=sys.stderr, disable=None) as bar:
         results = run_experiments(source=source, progress=bar.update)
