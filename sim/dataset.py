@@ -43,7 +43,7 @@ import numpy as np
 from gwr.body25 import JOINTS, N_JOINTS
 from gwr.params import GWRParams
 from gwr.store import atomic_write_bytes
-from sim.avatars import AVATAR_IDS, AVATARS, Avatar, get_avatar
+from sim.avatars import AVATAR_IDS, Avatar, get_avatar
 from sim.camera import VIEWS, PinholeCamera, View, get_view, place
 from sim.kinematics import skeleton
 from sim.motions import EXECUTIONS, check_execution, posture

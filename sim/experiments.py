@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -46,7 +46,7 @@ from gwr.params import GWRParams
 from gwr.poses import fill_missing
 from gwr.scoring import SequenceScore
 from gwr.subnode import SubnodeGWR
-from sim.sources import HORIZONS, Observations, Protocol, Source
+from sim.sources import Observations, Protocol, Source
 from sim.dtw_baseline import dtw_tables
 from sim.lifelike_eval import lifelike_table
 from sim.scoring import judge, learn

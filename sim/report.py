@@ -343,7 +343,8 @@ def report_md(tables: dict[str, Any]) -> str:
         ["Table 4 mean over views, improved", f"{imp['table4_average']:.3f}", "0.880"],
         ["Table 4 mean over views, paper-faithful", f"{pap['table4_average']:.3f}", "0.880"],
         *([["Table 3 mean / Table 4 mean, DTW baseline (own baseline)",
-            f"{dtw['own']['table3']['overall']:.3f} / {dtw['own']['table4_average']:.3f}", "-"]] if "own" in dtw else []),
+            f"{dtw['own']['table3']['overall']:.3f} / {dtw['own']['table4_average']:.3f}", "-"]]
+          if "own" in dtw else []),
         *([["Lifelike accuracy, Subnode-GWR / DTW", f"{life['overall']['subnode']['all']:.3f} / "
             f"{life['overall']['dtw']['all']:.3f}", "-"]] if life else []),
         ["wall time", f"{tables['wall_time_s']:.1f} s", "-"],

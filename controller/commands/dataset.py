@@ -36,7 +36,7 @@ def _names(kind: str, known: tuple[str, ...]) -> Callable[[str], list[str]]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dataset", help="write the Virtual-Squat dataset (OpenPose JSON), simulated or seen by MediaPipe",
+    p = sub.add_parser("dataset", help="write the Virtual-Squat dataset (OpenPose JSON), simulated or MediaPipe's",
                        description="Write avatars x executions x views as OpenPose --write_json folders "
                                    "DIR/<avatar>/<execution>/<view>/ with a ground_truth.json each, the "
                                    "expert's training take in DIR/training/ and each avatar's enrolment take "
