@@ -114,8 +114,8 @@ def noise_findings_md(tables: dict[str, Any]) -> list[str]:
     if 50 in avg and 100 in avg and 10 in avg:
         plateau = abs(avg[50] / avg[100] - 1) < 0.15 and min(avg[50], avg[100]) > 2 * avg[10]
         out.append(f"- **Table 1 plateau at horizons 50 and 100** (the paper: 32.292 px both): {avg[50]:.3f} and "
-                   f"{avg[100]:.3f} px, {'appears' if plateau else 'does not appear'} on these keypoints "
-                   "(within 15 % of each other and well above horizon 10).")
+                   f"{avg[100]:.3f} px: {'appears' if plateau else 'does not appear'} on these keypoints "
+                   "(criterion: the two within 15 % of each other, both above twice horizon 10's error).")
     g, e = t2["Gamma-GWR"]["average"], t2["Episodic-GWR"]["average"]
     out.append(f"- **Episodic below Gamma in Table 2** (the paper: {PAPER_TABLE2_EPISODIC} < {PAPER_TABLE2_GAMMA}): "
                f"Episodic-GWR {e:.3f} px, Gamma-GWR {g:.3f} px: {'appears' if e < g else 'does not appear'}.")
