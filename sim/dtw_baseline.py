@@ -18,7 +18,8 @@ Protocol (written into the report as well):
   expert (no enrolment), to show what the baseline recording buys.
 - Tempo: DTW absorbs timing by design, so a separate rule is what an engineer would add: the
   reference's duration over the attempt's, both counted between leaving and regaining the standing
-  pose (:func:`active_span`), ``too_fast`` above :data:`TOO_FAST_TEMPO`.
+  pose (:func:`active_span`), ``too_fast`` above ``GWRParams.too_fast_tempo`` (the phase tracker's
+  threshold, 1.5: between the lifelike variants' fastest correct tempo, 1.4, and the speed error's).
 """
 from __future__ import annotations
 
@@ -40,10 +41,6 @@ from sim.tables import joint_accuracy, summarise, view_summary
 
 logger = logging.getLogger(__name__)
 
-TOO_FAST_TEMPO = 1.5
-"""The DTW baseline's tempo rule: a rep this much faster than the reference is too fast (between the
-lifelike variants' fastest correct tempo, 1.4, and the speed error's, 1/0.6; the model's own
-``too_fast_tempo`` parameter when it has one)."""
 ACTIVE_FRACTION = 0.15
 """A frame is in the rep when its distance from the standing pose exceeds this fraction of the
 largest distance in the sequence."""
@@ -131,8 +128,7 @@ def dtw_score(attempt: np.ndarray, reference: np.ndarray, params: GWRParams | No
     red = red_joints(errors, params)
     flagged = red.mean(axis=0) >= flag_fraction
     tempo = active_span(reference, reference_fps) / active_span(attempt, fps)
-    limit = float(getattr(params, "too_fast_tempo", TOO_FAST_TEMPO))
-    return DTWScore(errors, red, flagged, path, float(tempo), bool(tempo > limit))
+    return DTWScore(errors, red, flagged, path, float(tempo), bool(tempo > params.too_fast_tempo))
 
 
 def dtw_tables(obs: Source, *, reference: str = "own", progress: Callable[[int], None] | None = None

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from sim.dtw_baseline import TOO_FAST_TEMPO  # noqa: E402
+from gwr.params import GWRParams  # noqa: E402
 from sim.experiments import IMPROVED, PAPER  # noqa: E402
 
 logger = logging.getLogger(__name__)
@@ -73,7 +73,8 @@ def dtw_md(tables: dict[str, Any]) -> list[str]:
              f"{tables['protocol']['flag_fraction']:.0%} of the frames). Reference: the expert's training take for "
              "the expert, the avatar's own enrolment take for a new body (the Subnode-GWR's enrolment idea), or "
              "the expert's for everyone. DTW absorbs timing, so it misses the speed error's joints by design; its "
-             f"tempo rule (reference duration over the attempt's > {TOO_FAST_TEMPO}) is counted in the lifelike "
+             f"tempo rule (reference duration over the attempt's > {GWRParams().too_fast_tempo}, the tracker's "
+             "threshold) is counted in the lifelike "
              "table.", ""]
             + _md_table(["method", "Table 3 mean"] + [f"T4 {v}" for v in views] + ["T4 mean"], rows)
             + _md_table(["Table 3 per execution"] + execs, exec_rows))

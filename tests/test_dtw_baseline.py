@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from gwr.body25 import INDEX, JOINTS
+from gwr.params import GWRParams
 from gwr.poses import resample
 from sim.dataset import generate
-from sim.dtw_baseline import TOO_FAST_TEMPO, dtw_score, warping_path
+from sim.dtw_baseline import dtw_score, warping_path
 
 ARMS = {"RElbow", "RWrist", "LElbow", "LWrist"}
 
@@ -59,7 +60,7 @@ def test_the_path_runs_from_first_to_last_frame_monotonically():
 def test_the_speed_error_is_too_fast_by_its_tempo_but_no_joint_is_flagged():
     reference = generate("01", "correct", jitter_px=1.0, seed=0)
     score = dtw_score(generate("01", "speed", jitter_px=1.0, seed=2), reference)
-    assert score.tempo == pytest.approx(1 / 0.6, rel=0.1) and score.tempo > TOO_FAST_TEMPO
+    assert score.tempo == pytest.approx(1 / 0.6, rel=0.1) and score.tempo > GWRParams().too_fast_tempo
     assert score.too_fast and not score.flagged.any()  # DTW absorbs timing: what the tempo rule is for
 
 

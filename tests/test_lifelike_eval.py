@@ -1,4 +1,4 @@
-"""The lifelike table and the scoring adapter: time handed to a scorer that takes it, per-rep verdicts read."""
+"""The lifelike table and the scoring adapter: time handed to the phase tracker, per-rep verdicts read."""
 from __future__ import annotations
 
 import json
@@ -16,37 +16,25 @@ from sim.scoring import follows_time, judge
 from sim.sources import DatasetObservations, Observations, Protocol
 
 
-class TimedSubnodeGWR(SubnodeGWR):
-    """A scorer that takes time stamps and reports reps (as a phase tracker does): a unit-test stand-in."""
-
-    def score(self, X_attempt, exercise="squat", user=None, *, flag_fraction=0.1, stamps=None, fps=30.0):
-        self.seen = (None if stamps is None else np.asarray(stamps), fps)
-        result = super().score(X_attempt, exercise, user, flag_fraction=flag_fraction)
-        result.reps = [{"index": 0, "too_fast": True}]
-        for joint in result.joints.values():
-            joint.flagged = False
-        return result
-
-
-def test_the_frame_locked_scorer_gets_no_time_and_reports_no_reps():
+def test_the_phase_tracker_gets_the_stamps_and_its_per_rep_verdicts_are_read():
     model = SubnodeGWR().fit(generate("01", "correct"))
-    verdict = judge(model, generate("01", "arms"), fps=10.0, stamps=np.arange(100) / 10.0)
-    assert not follows_time(model) and verdict.too_fast is None and verdict.n_reps is None
-    assert verdict.flagged.shape == (25,) and verdict.flagged.any()
-
-
-def test_a_scorer_that_follows_time_gets_the_stamps_and_its_per_rep_verdicts_are_read():
-    model = TimedSubnodeGWR().fit(generate("01", "correct"))
-    perf = perform("01", "speed", "fps_10")
+    perf = perform("01", "speed", "lead_in")
     verdict = judge(model, perf.keypoints, fps=perf.fps, stamps=perf.stamps)
-    assert follows_time(model) and model.seen[1] == 10.0 and np.array_equal(model.seen[0], perf.stamps)
-    assert verdict.too_fast is True and verdict.n_reps == 1
-    # Table 3's speed execution: a coach that says "too fast" is right with every joint green
+    assert follows_time(model) and verdict.n_reps == 1 and verdict.too_fast is True
+    assert verdict.score.reps[0].tempo > 1.5
+    # the same frames stamped twice as far apart: half the tempo, not too fast: the stamps got through
+    slow = judge(model, perf.keypoints, fps=perf.fps, stamps=2 * perf.stamps)
+    assert slow.n_reps == 1 and slow.too_fast is False and slow.score.reps[0].tempo < 1.0
+
+
+def test_table3_counts_a_too_fast_verdict_for_the_joints_that_move_and_collects_the_verdicts():
+    model = SubnodeGWR().fit(generate("01", "correct", jitter_px=1.0, seed=0))
     obs = Observations(Protocol(avatars=("01",), views=("centered",), variants=()).check())
     tempo = []
-    assert accuracy(model, obs, "01", "speed", "centered", None, tempo) == (1.0, None)
-    assert accuracy(model, obs, "01", "arms", "centered", None, tempo)[0] < 1.0  # arms stay an error
-    assert tempo == [("speed", True), ("arms", True)]
+    right, _ = accuracy(model, obs, "01", "speed", "centered", None, tempo)
+    assert tempo == [("speed", True)] and right >= 0.9
+    assert accuracy(model, obs, "01", "correct", "centered", None, tempo)[0] >= 0.9
+    assert tempo == [("speed", True), ("correct", False)]
 
 
 def test_the_lifelike_table_scores_every_case_with_both_methods_and_dtw_keeps_a_lead_in_clean():
@@ -59,7 +47,9 @@ def test_the_lifelike_table_scores_every_case_with_both_methods_and_dtw_keeps_a_
     assert lead_in["dtw"]["correct_clean"] == 1.0 and lead_in["dtw"]["too_fast_right"] == 1.0
     arms = [r for r in table["cases"] if r["execution"] == "arms" and r["variant"] == "lead_in"]
     assert all(r["dtw"]["accuracy"] == 1.0 for r in arms)
-    assert table["scorer_follows_time"] is False and lead_in["subnode"]["too_fast_right"] is None
+    assert table["scorer_follows_time"] is True and lead_in["subnode"]["too_fast_right"] is not None
+    assert {r["subnode"]["reps"] for r in table["cases"]} <= {0, 1, 2} and {r["subnode"]["reps_true"]
+                                                                           for r in table["cases"]} == {1}
 
 
 def test_lifelike_keypoints_are_written_for_the_chosen_avatars_and_read_back_as_the_same_cases(tmp_path):
