@@ -120,6 +120,12 @@ def noise_findings_md(tables: dict[str, Any]) -> list[str]:
     g, e = t2["Gamma-GWR"]["average"], t2["Episodic-GWR"]["average"]
     out.append(f"- **Episodic below Gamma in Table 2** (the paper: {PAPER_TABLE2_EPISODIC} < {PAPER_TABLE2_GAMMA}): "
                f"Episodic-GWR {e:.3f} px, Gamma-GWR {g:.3f} px: {'appears' if e < g else 'does not appear'}.")
+    t3 = tables["configs"][IMPROVED]["table3"]["average"]
+    worst = min(t3, key=t3.get)
+    dtw = (tables.get("dtw") or {}).get("own")
+    out.append(f"- **Weakest execution** (Table 3, the product's configuration): `{worst}`, {t3[worst]:.3f}"
+               + (f" (DTW: {dtw['table3']['average'][worst]:.3f})" if dtw else "")
+               + f"; the others average {np.mean([v for k, v in t3.items() if k != worst]):.3f}.")
     return ["## The paper's qualitative findings on these keypoints", ""] + out + [""]
 
 
@@ -140,34 +146,39 @@ def figure_lifelike(path: Path, tables: dict[str, Any], save: Any) -> Path | Non
                label=label, color=colour)
     ax.axhline(0.95, color="k", linewidth=0.8, linestyle="--", label="target 0.95")
     ax.set_xticks(range(len(names)), names, rotation=40, ha="right", fontsize=8)
-    ax.set_ylim(0, 1.02)
+    ax.set_ylim(0, 1.2)
     ax.set_ylabel("per-joint accuracy")
-    ax.legend(fontsize=7, ncol=3, loc="lower left")
+    ax.legend(fontsize=7, ncol=5, loc="upper center")
     ax.set_title("Lifelike performances: accuracy per variant", fontsize=9)
     fig.tight_layout()
     return save(fig, path)
 
 
 def figure_views(path: Path, tables: dict[str, Any], save: Any) -> Path | None:
-    """Bars: Table 3 and Table 4 per view for each method measured in the run."""
+    """Bars: Table 3 and each Table 4 view, and Table 3 per execution, for each method of the run."""
     if not tables.get("dtw"):
         return None
     imp, pap = tables["configs"][IMPROVED], tables["configs"][PAPER]
     views = list(imp["table4"])
+    execs = list(imp["table3"]["average"])
     methods = [("Subnode-GWR improved", imp, "#1f77b4"), ("Subnode-GWR paper-faithful", pap, "#9467bd"),
                ("DTW own baseline", tables["dtw"]["own"], "#d62728")]
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12.0, 3.8), gridspec_kw={"width_ratios": [5, 6]})
     width = 0.8 / len(methods)
-    labels = ["Table 3"] + [f"T4 {v}" for v in views]
-    for k, (label, m, colour) in enumerate(methods):
-        values = [m["table3"]["overall"]] + [m["table4"][v]["average"] for v in views]
-        ax.bar(np.arange(len(labels)) + (k - 1) * width, values, width, label=label, color=colour)
-    ax.axhline(0.95, color="k", linewidth=0.8, linestyle="--")
-    ax.axhline(0.93, color="grey", linewidth=0.8, linestyle=":")
-    ax.set_xticks(range(len(labels)), labels, fontsize=8)
-    ax.set_ylim(0, 1.02)
-    ax.set_ylabel("accuracy")
-    ax.legend(fontsize=7, loc="lower left")
-    ax.set_title("Continual learning: Subnode-GWR and the DTW baseline, same run", fontsize=9)
+    panels = ((left, ["Table 3"] + [f"T4 {v}" for v in views],
+               lambda m: [m["table3"]["overall"]] + [m["table4"][v]["average"] for v in views], "per view"),
+              (right, execs, lambda m: [m["table3"]["average"][e] for e in execs], "Table 3 per execution"))
+    for ax, labels, values_of, title in panels:
+        for k, (label, m, colour) in enumerate(methods):
+            ax.bar(np.arange(len(labels)) + (k - 1) * width, values_of(m), width, label=label, color=colour)
+        ax.axhline(0.95, color="k", linewidth=0.8, linestyle="--")
+        ax.axhline(0.93, color="grey", linewidth=0.8, linestyle=":")
+        ax.set_xticks(range(len(labels)), labels, fontsize=7, rotation=20, ha="right")
+        ax.set_ylim(0, 1.2)
+        ax.set_title(title, fontsize=9)
+    left.set_ylabel("accuracy")
+    left.legend(fontsize=7, ncol=3, loc="upper center")
+    fig.suptitle("Continual learning: Subnode-GWR and the DTW baseline, same run (targets 0.95 / 0.93 dashed)",
+                 fontsize=9)
     fig.tight_layout()
     return save(fig, path)
