@@ -196,7 +196,7 @@ class MediaPipePoseEstimator(PoseEstimator):
         mp = _import_mediapipe()
         self.min_visibility = min_visibility
         self._pose = mp.solutions.pose.Pose(
-            static_image_mode=static_image_mode, model_complexity=MODEL_COMPLEXITY, smooth_landmarks=True,
+            static_image_mode=static_image_mode, model_complexity=MODEL_COMPLEXITY, smooth_landmarks=False,
             min_detection_confidence=min_detection_confidence, min_tracking_confidence=min_tracking_confidence)
         logger.info("MediaPipe BlazePose %s ready (complexity %d, static=%s)", mp.__version__, MODEL_COMPLEXITY,
                     static_image_mode)

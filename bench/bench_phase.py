@@ -8,7 +8,9 @@ of choosing which trajectory step each frame is compared with, scored by the sam
 - ``frame_locked``: frame i against step i (the paper's replay, the first round's product);
 - ``greedy``: each frame the best step within the forward band of the last one, the same robust
   cost as the tracker, no belief;
-- ``live``: the tracker's forward filter (``PhaseTracker``, what the service runs);
+- ``live``: the tracker's forward filter (``PhaseTracker``) for every frame;
+- ``live_rep``: what the service reports at a rep's end: the rep's frames placed again by
+  ``gwr.phase.refine`` (Viterbi within a few steps of the live phases);
 - ``offline``: the tracker's Viterbi path (``align``, what ``coach feedback`` runs).
 
 Reported: per-joint accuracy (too_fast must match for the ``speed`` execution, else the whole
@@ -34,7 +36,7 @@ from gwr.body25 import JOINTS  # noqa: E402
 from gwr.feedback import body_scale, joint_errors, joint_thresholds, red_joints, sequence_roll  # noqa: E402
 from gwr.filters import OneEuroFilter  # noqa: E402
 from gwr.parts import PartObserver  # noqa: E402
-from gwr.phase import PhaseReference, PhaseTracker  # noqa: E402
+from gwr.phase import PhaseReference, PhaseTracker, refine  # noqa: E402
 from gwr.reps import RepCounter  # noqa: E402
 from gwr.scoring import frame_errors, prepare  # noqa: E402
 from gwr.subnode import SubnodeGWR  # noqa: E402
@@ -46,7 +48,7 @@ from sim.motions import EXECUTIONS  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "phase.json"
 NEW_BODY = make_avatar("new", 1.58, 27.0, leg_ratio=1.08, arm_ratio=0.9, shoulder_ratio=1.1, hip_ratio=1.15)
-METHODS = ("frame_locked", "greedy", "live", "offline")
+METHODS = ("frame_locked", "greedy", "live", "live_rep", "offline")
 
 
 def greedy_path(ref: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, times: np.ndarray,
@@ -91,6 +93,14 @@ def judge(model: SubnodeGWR, user: str | None, perf: Any, method: str) -> dict[s
     else:
         phase = live_path(ref, perf.keypoints, rec.standing, rec.times, scale)
     roll = sequence_roll(rec.standing, expected[0], params)
+    if method == "live_rep":
+        counter = RepCounter(ref)
+        for i, (p, t) in enumerate(zip(phase, rec.times)):
+            counter.update(float(p), float(t), i)
+        phase = phase.copy()
+        for span in counter.spans:
+            sl = slice(span.start_frame, span.end_frame + 1)
+            phase[sl] = refine(ref, rec.keypoints[sl], rec.standing, rec.times[sl], scale, phase[sl])
     errors = frame_errors(rec.keypoints, expected, phase, params, roll, scale)
     red = red_joints(errors, params, joint_thresholds(params, None))
     counter = RepCounter(ref)

@@ -25,12 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from gwr.feedback import body_scale, joint_thresholds, sequence_roll
+from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
 from gwr.filters import OneEuroFilter, pooled_noise_floor
 from gwr.params import GWRParams
-from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate
+from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, refine
+from gwr.scoring import frame_errors
 from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
+from gwr.verdict import rep_summary
 
 logger = logging.getLogger(__name__)
 
@@ -66,9 +68,7 @@ class RobotState:
     thresholds: np.ndarray | None = None  # (25,) red threshold per joint
     noise_frames: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))
     noise_runs: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # run id of each
-    rep_errors: list[np.ndarray] = field(default_factory=list)
-    rep_red: list[np.ndarray] = field(default_factory=list)
-    rep_stamps: list[float] = field(default_factory=list)
+    rep: list[tuple[np.ndarray, float, float, float]] = field(default_factory=list)  # filtered pose, clock, phase, stamp
     rep_frame: int = 0  # frames since the rep in progress started
     recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
@@ -97,7 +97,7 @@ class RobotState:
         if self.tracker is not None:
             self.reps_before += self.tracker.reps
         self.selection = self.followed = self.tracker = self.standing = self.thresholds = None
-        self.rep_errors, self.rep_red, self.rep_stamps, self.rep_frame = [], [], [], 0
+        self.rep, self.rep_frame = [], 0
         self.enroll_frames.clear()
         self.enroll_stamps.clear()
         self.noise_frames.clear()
@@ -146,15 +146,32 @@ class RobotState:
             self.noise_runs.append(self._run)
         return update
 
-    def rep_so_far(self, errors: np.ndarray, red: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
+    def rep_so_far(self, filtered: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
         """Keep a frame of the rep in progress (or the frame that completes it); in pose order."""
         if update.started:
-            self.rep_errors, self.rep_red, self.rep_stamps, self.rep_frame = [], [], [], 0
+            self.rep, self.rep_frame = [], 0
         if update.in_rep or update.finished:
-            self.rep_errors.append(errors)
-            self.rep_red.append(red)
-            self.rep_stamps.append(stamp)
+            self.rep.append((filtered, update.clock, update.phase, stamp))
             self.rep_frame += 1
+
+    def rep_verdict(self, params: GWRParams, tempo: float) -> dict[str, Any]:
+        """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
+
+        Live, each frame's phase is the forward filter's, which lags the person by a frame or two
+        where they start to move; the rep, once done, is seen whole: its frames are aligned by the
+        Viterbi path within a few steps of the live phases (:func:`gwr.phase.refine`) and scored
+        there, so what Pepper says about a rep does not depend on the live filter's lag.
+        """
+        frames = np.stack([f for f, _, _, _ in self.rep])
+        clock = np.array([c for _, c, _, _ in self.rep])
+        live = np.array([p for _, _, p, _ in self.rep])
+        followed = self.followed
+        phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
+        errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale)
+        red = red_joints(errors, params, self.thresholds)
+        stamps = [s for _, _, _, s in self.rep]
+        return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
+                **rep_summary(errors, red, params, tempo)}
 
     def describe(self) -> dict[str, Any]:
         return {"mode": self.mode, "user": self.user, "exercise": self.exercise, "reps": self.reps}

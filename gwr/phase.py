@@ -196,6 +196,7 @@ class PhaseUpdate:
     reps: int
     tempo: float  # the last finished rep's tempo (0 before the first)
     rep: RepSpan | None = None  # the rep this frame finished
+    clock: float = 0.0  # the tracker's time of this frame, seconds (the stamps where they advance)
 
 
 class PhaseTracker:
@@ -260,7 +261,7 @@ class PhaseTracker:
         self.phase = phase
         started, finished, aborted = self.counter.update(phase, self.clock, self.frame)
         return PhaseUpdate(phase, self.counter.in_rep, started, finished, aborted, self.counter.reps,
-                           self.counter.tempo, self.counter.spans[-1] if finished else None)
+                           self.counter.tempo, self.counter.spans[-1] if finished else None, self.clock)
 
 
 def _predict(belief: np.ndarray, ref: PhaseReference, band: int) -> np.ndarray:
@@ -297,21 +298,53 @@ class Alignment:
 def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,
           scale: float = 1.0) -> Alignment:
     """Viterbi path of a whole recording (n, 25, 3) stamped ``stamps`` (n,) seconds; reps on it."""
-    ref, p = reference, reference.params
+    ref = reference
     kp = np.asarray(keypoints, dtype=np.float64)
     t = np.asarray(stamps, dtype=np.float64)
-    n, ns = len(kp), ref.n_states
+    n = len(kp)
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
     observer = PartObserver(standing, scale, ref.part_range)
-    costs = np.empty((n, ns))
+    costs = np.stack([ref.cost(*observer.displacement(k)) for k in kp])
+    path = _viterbi(ref, costs, t, ref._start_region)
+    phase = ref.states[path]
+    counter = RepCounter(ref)
+    in_rep = np.zeros(n, bool)
     for i in range(n):
-        costs[i] = ref.cost(*observer.displacement(kp[i]))
+        counter.update(float(phase[i]), float(t[i]), i)
+        in_rep[i] = counter.in_rep
+    counter.close(n - 1)
+    for span in counter.spans:
+        in_rep[span.start_frame:span.end_frame + 1] = True
+    return Alignment(phase, counter.spans, in_rep, costs[np.arange(n), path])
+
+
+def refine(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,
+           scale: float, around: np.ndarray, window_steps: float = 8.0) -> np.ndarray:
+    """The Viterbi phases (n,) of a stretch of frames, searched within ``window_steps`` of the live
+    tracker's phases ``around`` (n,): a finished rep seen whole, without the live filter's lag, at
+    a fraction of a whole alignment's cost."""
+    ref = reference
+    kp = np.asarray(keypoints, dtype=np.float64)
+    around = np.asarray(around, dtype=np.float64)
+    observer = PartObserver(standing, scale, ref.part_range)
+    costs = np.full((len(kp), ref.n_states), np.inf)
+    for i, k in enumerate(kp):
+        idx = np.flatnonzero(np.abs(ref.states - around[i]) <= window_steps)
+        costs[i, idx] = ref.cost(*observer.displacement(k), idx)
+    first = np.flatnonzero(np.isfinite(costs[0]))
+    return ref.states[_viterbi(ref, costs, np.asarray(stamps, dtype=np.float64), first)]
+
+
+def _viterbi(ref: PhaseReference, costs: np.ndarray, t: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """The most likely state path (n,) given per-frame costs (n, n_states), starting in ``first``."""
+    p = ref.params
+    n, ns = costs.shape
     emit = -costs / p.sigma_px
     log_wrap, log_stay = math.log(max(p.p_wrap, 1e-300)), math.log(1.0 - p.p_wrap)
     log_restart = math.log(max(p.p_restart, 1e-300))
     score = np.full(ns, -np.inf)
-    score[ref._start_region] = 0.0
+    score[first] = 0.0
     score += emit[0]
     back = np.zeros((n, ns), dtype=np.int32)
     back[0] = np.arange(ns)
@@ -342,13 +375,4 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     path[-1] = int(np.argmax(score))
     for i in range(n - 1, 0, -1):
         path[i - 1] = back[i, path[i]]
-    phase = ref.states[path]
-    counter = RepCounter(ref)
-    in_rep = np.zeros(n, bool)
-    for i in range(n):
-        counter.update(float(phase[i]), float(t[i]), i)
-        in_rep[i] = counter.in_rep
-    counter.close(n - 1)
-    for span in counter.spans:
-        in_rep[span.start_frame:span.end_frame + 1] = True
-    return Alignment(phase, counter.spans, in_rep, costs[np.arange(n), path])
+    return path

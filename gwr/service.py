@@ -88,7 +88,6 @@ from gwr.profiles import Profiles
 from gwr.scoring import candidate_phases, unlike_standing
 from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, StillnessGate
 from gwr.subnode import SubnodeGWR, check_user_id, learning_needed
-from gwr.verdict import rep_summary
 
 if TYPE_CHECKING:
     from typing import Self
@@ -482,15 +481,12 @@ class FeedbackService:
         st.stats["feedback_out"] += 1
         if u is None:
             return
-        st.rep_so_far(errors, red, f.pose.stamp, u)
+        st.rep_so_far(f.keypoints, f.pose.stamp, u)
         if u.finished and u.rep is not None:
             st.stats["reps"] = f.reps
-            summary = rep_summary(np.array(st.rep_errors), np.array(st.rep_red), self.params, u.rep.tempo)
-            stamps = st.rep_stamps
-            self._emit(st, "rep_done", {
-                "rep": f.reps, "user": f.user, "exercise": st.exercise,
-                "frames": len(st.rep_errors), "duration_s": round(stamps[-1] - stamps[0], 4), **summary})
-            st.rep_errors, st.rep_red, st.rep_stamps = [], [], []
+            self._emit(st, "rep_done", {"rep": f.reps, "user": f.user, "exercise": st.exercise,
+                                        **st.rep_verdict(self.params, u.rep.tempo)})
+            st.rep = []
 
     # ------------------------------------------------------------------ enrolment
     def _enroll_frame(self, f: _Frame) -> None:
