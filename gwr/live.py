@@ -74,6 +74,7 @@ class RobotState:
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
     enroll_frames: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
     enroll_stamps: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
+    enroll_until: float | None = None  # tracker clock at which the enrolment recording stops
     last_pose: tuple[np.ndarray, int, int, float] | None = None  # keypoints, width, height, arrival
     last_seen: float | None = None  # arrival of the last usable pose
     lost: bool = False
@@ -100,6 +101,7 @@ class RobotState:
         self.rep, self.rep_frame = [], 0
         self.enroll_frames.clear()
         self.enroll_stamps.clear()
+        self.enroll_until = None
         self.noise_frames.clear()
         self.noise_runs.clear()
         self.still.reset()

@@ -97,6 +97,7 @@ logger = logging.getLogger(__name__)
 LOST_AFTER_S = 1.0
 POSITIONING_PERIOD_S = 0.4  # 2.5 Hz, above the contract's 2 Hz with a timer's slack
 CONTROL_TIMEOUT_S = 5.0
+ENROLL_TAIL_S = 0.4  # recorded after the enrolment rep ends, before it is learnt
 OWN_BODY_JOINT_FACTOR = 2.0  # a user on their own subnodes is learnt again when a joint is this × d_t,pose off
 Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
 
@@ -499,8 +500,12 @@ class FeedbackService:
                 st.enroll_stamps.append(stamp)
         st.enroll_frames.append(f.raw)
         st.enroll_stamps.append(f.pose.stamp)
-        if u is None or not u.finished:
+        if u is not None and u.finished and st.enroll_until is None:
+            # a little standing after the rep, so that the baseline's own alignment sees it end
+            st.enroll_until = u.clock + ENROLL_TAIL_S
+        if st.enroll_until is None or u is None or u.clock < st.enroll_until:
             return
+        st.enroll_until = None
         if len(st.enroll_frames) >= ENROLL_BUFFER_FRAMES:
             logger.warning("%s: enrolment recording too long; waiting for the next rep", st.robot)
             st.forget_person()
@@ -509,7 +514,8 @@ class FeedbackService:
         try:
             result = self.model.learn_user(st.user, frames, st.exercise, stamps=stamps, force=True)
         except ValueError as exc:  # no complete rep in what was recorded: record the next one
-            logger.warning("%s: enrolment of %s not learnt (%s); waiting for the next rep", st.robot, st.user, exc)
+            logger.warning("%s: enrolment of %s not learnt from %d frames (%s); waiting for the next rep",
+                           st.robot, st.user, len(frames), exc)
             st.enroll_frames.clear()
             st.enroll_stamps.clear()
             return
