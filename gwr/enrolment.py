@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gwr.phase import Alignment
+from gwr.phase import Alignment, interpolate
 from gwr.reps import RepSpan
 
 EXTEND_S = 1.0
@@ -32,12 +32,17 @@ def best_rep(alignment: Alignment) -> RepSpan:
 
 
 def steps_from_rep(alignment: Alignment, rep: RepSpan, poses: np.ndarray, times: np.ndarray,
-                   standing: np.ndarray, n_steps: int) -> np.ndarray:
-    """The person's pose (n_steps, 25, 2) at each trajectory step of ``rep``.
+                   standing: np.ndarray, parent: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """The person's pose (n_steps, 25, 2) at each step of the ``parent`` trajectory (T, 25, 2).
 
     ``poses`` (n, 25, 2|3) and ``times`` (n,) are the aligned recording's; ``standing`` (25, 2|3)
-    fills the steps the rep's path does not reach.
+    fills the steps the rep's path does not reach. A step between two frames is interpolated
+    along the path, plus the parent trajectory's own curve between the two frames' phases (scaled
+    to the person): at 8 frames a second a wrist rising on an arc moves 15 px between frames, and
+    the straight line between them would cut the arc by a pixel or more.
     """
+    parent = np.asarray(parent, dtype=np.float64)
+    n_steps = len(parent)
     t_all = np.asarray(times, dtype=np.float64)
     # a second of standing either side (not into another rep), for the steps that settle into it
     others = [r for r in alignment.reps if r is not rep]
@@ -47,15 +52,14 @@ def steps_from_rep(alignment: Alignment, rep: RepSpan, poses: np.ndarray, times:
     b = min(last, int(np.searchsorted(t_all, t_all[rep.end_frame] + EXTEND_S, side="right")) - 1)
     path = np.maximum.accumulate(alignment.phase[a:b + 1])
     path = path + 1e-9 * np.arange(len(path))  # strictly increasing where the path holds
-    t = t_all[a:b + 1]
     xy = np.asarray(poses, dtype=np.float64)[a:b + 1, :, :2]
     steps = np.arange(n_steps, dtype=np.float64)
-    when = np.interp(steps, path, t)
-    hi = np.clip(np.searchsorted(t, when, side="right"), 1, len(t) - 1) if len(t) > 1 else np.zeros(n_steps, int)
+    hi = np.clip(np.searchsorted(path, steps, side="right"), 1, len(path) - 1) if len(path) > 1 \
+        else np.zeros(n_steps, int)
     lo = np.maximum(hi - 1, 0)
-    span = np.maximum(t[hi] - t[lo], 1e-9)
-    w = np.clip((when - t[lo]) / span, 0.0, 1.0)[:, None, None]
-    out = (1.0 - w) * xy[lo] + w * xy[hi]
+    w = np.clip((steps - path[lo]) / np.maximum(path[hi] - path[lo], 1e-9), 0.0, 1.0)[:, None, None]
+    chord = (1.0 - w) * interpolate(parent, path[lo]) + w * interpolate(parent, path[hi])
+    out = (1.0 - w) * xy[lo] + w * xy[hi] + scale * (parent - chord)
     outside = (steps < path[0]) | (steps > path[-1])
     out[outside] = np.asarray(standing, dtype=np.float64)[:, :2]
     return out

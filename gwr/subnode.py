@@ -313,7 +313,7 @@ class SubnodeGWR(GrowingNetwork):
             scale = body_scale(rec.standing, parent[0], self.params_)
             alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
             rep = best_rep(alignment)
-            poses = steps_from_rep(alignment, rep, rec.keypoints, rec.times, rec.standing, len(traj))
+            poses = steps_from_rep(alignment, rep, rec.keypoints, rec.times, rec.standing, parent, scale)
             self.subnodes_[exercise][user] = SubnodeSet(
                 user=user, exercise=exercise, weights=self.to_features(poses),
                 contexts=self.contexts_[traj].copy())

@@ -86,7 +86,8 @@ def test_subnode_weights_are_the_baseline_poses_at_each_step_and_contexts_the_pa
 
 @pytest.mark.parametrize("variant", [Variant("slow, lead-in", lead_in_s=1.0, tail_s=0.5, tempo=0.75),
                                      Variant("fast, 12 fps", lead_in_s=0.5, tail_s=0.5, tempo=1.3, fps=12.0),
-                                     Variant("two reps", lead_in_s=0.5, rest_s=1.0, tail_s=0.5, reps=2)],
+                                     Variant("two reps", lead_in_s=0.5, rest_s=1.0, tail_s=0.5, reps=2),
+                                     Variant("6 fps", lead_in_s=1.0, tail_s=1.0, fps=6.0)],
                          ids=lambda v: v.name)
 def test_a_baseline_with_a_lead_in_another_tempo_or_two_reps_maps_step_to_step(model: SubnodeGWR,
                                                                               variant: Variant) -> None:
