@@ -1,28 +1,49 @@
 """A simulated Pepper: the NAOqi services the coach uses, served over the real qi protocol on loopback.
 
-``SimulatedPepper().start()`` opens a standalone qi session (its own service directory) on
-127.0.0.1 and registers ALTextToSpeech, ALAnimatedSpeech, ALMotion, ALAnimationPlayer,
-ALTabletService, ALVideoDevice, ALMemory, ALBasicAwareness and ALAutonomousLife under their NAOqi
-names, with NAOqi's method names and argument order. Every call a client makes is recorded in
-``calls``; the camera serves frames from a frame-source callable (plain grey 480x320 by default),
-fitted into the resolution the client subscribed with, as the real ALVideoDevice would deliver.
+``SimulatedPepper().start()`` opens a standalone qi session (its own service directory) on a
+private loopback port, registers the services of :mod:`sim.naoqi_services` under their NAOqi
+names, and puts a :class:`sim.qi_gateway.QiGateway` in front: that is the port clients dial
+(:attr:`SimulatedPepper.url`). Two profiles, as the robots in the field:
+
+- ``naoqi_version="2.5"`` (default): ``tcp://127.0.0.1:PORT``, no login, ``ALTabletService``;
+- ``"2.9"``: ``tcps://`` with a fresh self-signed certificate and a login (``credentials``,
+  :attr:`login_url`), no ``ALTabletService``.
+
+Every call a client makes is recorded in ``calls``, every refusal a real robot would make in
+``refusals``. The camera serves frames from a frame-source callable (plain grey 480x320 by
+default) fitted into the subscribed resolution, at the rate the link allows (``link``: a name of
+:data:`sim.naoqi_services.LINK_RATES`, realistic Wi-Fi by default, or ``{resolution: fps}``);
+``frames_head_moving`` counts frames taken while something could move the head (the camera's
+place) -- awareness, or the autonomous abilities while Autonomous Life runs.
 """
 
 from __future__ import annotations
 
 import gc
+import hashlib
 import logging
 import threading
 import time
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import cv2
 import numpy as np
 import qi
 
-from adapters.naoqi import quiet_qi_logs
-from adapters.robot import ARM_JOINT_LIMITS, grey_frame
+from adapters.naoqi_link import quiet_qi_logs
+from adapters.robot import grey_frame
+from sim.naoqi_services import (
+    AUTONOMOUS_ABILITIES,
+    HEAD_MOVERS,
+    LINK_RATES,
+    RESOLUTIONS,
+    SERVICES_25,
+    SERVICES_29,
+    WIFI_STATES,
+    _Service,
+)
+from sim.qi_gateway import QiGateway, self_signed_context
 
 if TYPE_CHECKING:
     from typing import Self
@@ -32,18 +53,19 @@ logger = logging.getLogger(__name__)
 quiet_qi_logs()
 
 QI_RELEASE_GRACE_S = 0.1
-
-# ALVideoDevice constants (NAOqi vision definitions).
-K_TOP_CAMERA, K_BOTTOM_CAMERA, K_DEPTH_CAMERA = 0, 1, 2
-RESOLUTIONS = {0: (160, 120), 1: (320, 240), 2: (640, 480), 3: (1280, 960)}  # kQQVGA .. k4VGA
-K_RGB_COLOR_SPACE, K_BGR_COLOR_SPACE = 11, 13
-
-LIFE_STATES = ("solitary", "interactive", "disabled", "safeguard")
-AUTONOMOUS_ABILITIES = ("AutonomousBlinking", "BackgroundMovement", "BasicAwareness",
-                        "ListeningMovement", "SpeakingMovement")
-BODY_JOINTS = tuple(ARM_JOINT_LIMITS) + ("HeadYaw", "HeadPitch", "HipRoll", "HipPitch", "KneePitch")
+VERSIONS = {"2.5": "2.5.10.7", "2.9": "2.9.5.172"}
+DEFAULT_LANGUAGES = ("English", "French", "German", "Japanese")
+DEFAULT_CREDENTIALS = ("nao", "simulated-pepper-password")
 
 FrameSource = Callable[[], np.ndarray]
+
+
+class TabletBrowser(Protocol):
+    """What loads the tablet's page in the simulation (a real headless browser in the tests)."""
+
+    def show(self, url: str) -> None: ...
+
+    def hide(self) -> None: ...
 
 
 class Call(NamedTuple):
@@ -53,6 +75,14 @@ class Call(NamedTuple):
     method: str
     args: tuple[Any, ...]
     time: float
+
+
+class Refusal(NamedTuple):
+    """A call a real Pepper refuses: ``Service.method``, its arguments, why."""
+
+    call: str
+    args: tuple[Any, ...]
+    reason: str
 
 
 def fit_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -67,351 +97,67 @@ def fit_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
     return out
 
 
-class _Service:
-    """Base of the simulated services: records calls on the owning SimulatedPepper."""
-
-    _name = ""
-
-    def __init__(self, pepper: SimulatedPepper) -> None:
-        self._pepper = pepper
-
-    @qi.nobind
-    def _record(self, method: str, *args: Any) -> None:
-        self._pepper._record(self._name, method, args)
-
-
-class _TextToSpeech(_Service):
-    _name = "ALTextToSpeech"
-
-    def __init__(self, pepper: SimulatedPepper) -> None:
-        super().__init__(pepper)
-        self._language = "English"
-
-    @qi.bind(qi.Void, [qi.String])
-    def say(self, text):
-        self._record("say", text)
-        self._pepper._speak()
-
-    @qi.bind(qi.Void, [qi.String, qi.String], methodName="say")
-    def say_in_language(self, text, language):
-        self._record("say", text, language)
-        self._pepper._speak()
-
-    @qi.bind(qi.Void, [qi.String])
-    def setLanguage(self, language):
-        self._record("setLanguage", language)
-        self._language = language
-
-    @qi.bind(qi.String, [])
-    def getLanguage(self):
-        self._record("getLanguage")
-        return self._language
-
-    @qi.bind(qi.Void, [])
-    def stopAll(self):
-        self._record("stopAll")
-
-
-class _AnimatedSpeech(_Service):
-    _name = "ALAnimatedSpeech"
-
-    @qi.bind(qi.Void, [qi.String])
-    def say(self, text):
-        self._record("say", text)
-        self._pepper._speak()
-
-    @qi.bind(qi.Void, [qi.String, qi.Dynamic], methodName="say")
-    def say_with_configuration(self, text, configuration):
-        self._record("say", text, configuration)
-        mode = (configuration or {}).get("bodyLanguageMode", "contextual")
-        if mode not in ("disabled", "random", "contextual"):
-            raise RuntimeError(f"ALAnimatedSpeech.say: unknown bodyLanguageMode {mode!r}")
-        self._pepper._speak()
-
-
-class _Motion(_Service):
-    _name = "ALMotion"
-
-    @qi.bind(qi.Void, [qi.Dynamic, qi.Dynamic, qi.Dynamic, qi.Bool])
-    def angleInterpolation(self, names, angleLists, timeLists, isAbsolute):
-        self._record("angleInterpolation", names, angleLists, timeLists, isAbsolute)
-        names = [names] if isinstance(names, str) else list(names)
-        unknown = [n for n in names if n not in BODY_JOINTS]
-        if unknown:
-            raise RuntimeError(f"ALMotion.angleInterpolation: unknown joint(s) {unknown}")
-        if len(names) > 1 and (len(angleLists) != len(names) or len(timeLists) != len(names)):
-            raise RuntimeError("ALMotion.angleInterpolation: one angle list and one time list per joint")
-        last = timeLists[-1] if isinstance(timeLists, list) else timeLists
-        last = last[-1] if isinstance(last, list) else last
-        self._pepper._busy(max(0.0, float(last)) * self._pepper.motion_time_scale)
-
-    @qi.bind(qi.Void, [qi.Dynamic, qi.Dynamic])
-    def setStiffnesses(self, names, stiffnesses):
-        self._record("setStiffnesses", names, stiffnesses)
-
-    @qi.bind(qi.Void, [])
-    def wakeUp(self):
-        self._record("wakeUp")
-        self._pepper.awake = True
-
-    @qi.bind(qi.Void, [])
-    def rest(self):
-        self._record("rest")
-        self._pepper.awake = False
-
-    @qi.bind(qi.Bool, [])
-    def robotIsWakeUp(self):
-        self._record("robotIsWakeUp")
-        return self._pepper.awake
-
-
-class _AnimationPlayer(_Service):
-    _name = "ALAnimationPlayer"
-
-    @qi.bind(qi.Bool, [qi.String])
-    def run(self, name):
-        self._record("run", name)
-        return True
-
-
-class _TabletService(_Service):
-    _name = "ALTabletService"
-
-    @qi.bind(qi.Bool, [qi.String])
-    def loadUrl(self, url):
-        self._record("loadUrl", url)
-        self._pepper.tablet_url = url
-        return True
-
-    @qi.bind(qi.Bool, [qi.String])
-    def showWebview(self, url):
-        self._record("showWebview", url)
-        self._pepper.tablet_url = url
-        self._pepper.tablet_visible = True
-        return True
-
-    @qi.bind(qi.Bool, [], methodName="showWebview")
-    def show_loaded_webview(self):
-        self._record("showWebview")
-        self._pepper.tablet_visible = True
-        return True
-
-    @qi.bind(qi.Bool, [])
-    def hideWebview(self):
-        self._record("hideWebview")
-        self._pepper.tablet_visible = False
-        return True
-
-
-class _VideoDevice(_Service):
-    _name = "ALVideoDevice"
-
-    def __init__(self, pepper: SimulatedPepper) -> None:
-        super().__init__(pepper)
-        self._subscribers: dict[str, tuple[int, int, int]] = {}
-        self._lock = threading.Lock()
-
-    @qi.bind(qi.String, [qi.String, qi.Int32, qi.Int32, qi.Int32, qi.Int32])
-    def subscribeCamera(self, name, cameraIndex, resolution, colorSpace, fps):
-        self._record("subscribeCamera", name, cameraIndex, resolution, colorSpace, fps)
-        if cameraIndex not in (K_TOP_CAMERA, K_BOTTOM_CAMERA):
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: camera {cameraIndex} not simulated")
-        if resolution not in RESOLUTIONS:
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: unknown resolution {resolution}")
-        if colorSpace not in (K_RGB_COLOR_SPACE, K_BGR_COLOR_SPACE):
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: color space {colorSpace} not simulated")
-        with self._lock:
-            handle, i = name, 0
-            while handle in self._subscribers:  # NAOqi appends _N to a name already in use
-                i += 1
-                handle = f"{name}_{i}"
-            self._subscribers[handle] = (cameraIndex, resolution, colorSpace)
-        return handle
-
-    @qi.bind("(iiiiiiriffff)", [qi.String])
-    def getImageRemote(self, handle):
-        self._record("getImageRemote", handle)
-        with self._lock:
-            if handle not in self._subscribers:
-                raise RuntimeError(f"ALVideoDevice.getImageRemote: no subscriber {handle!r}")
-            camera, resolution, color_space = self._subscribers[handle]
-        width, height = RESOLUTIONS[resolution]
-        image = fit_frame(self._pepper._source_frame(), width, height)
-        if color_space == K_RGB_COLOR_SPACE:
-            image = image[:, :, ::-1]
-        now = time.time()
-        return (width, height, 3, color_space, int(now), int((now % 1) * 1e6),
-                np.ascontiguousarray(image).tobytes(), camera, 0.4969, -0.3863, -0.4969, 0.3863)
-
-    @qi.bind(qi.Bool, [qi.String])
-    def releaseImage(self, handle):
-        self._record("releaseImage", handle)
-        return True
-
-    @qi.bind(qi.Bool, [qi.String])
-    def unsubscribe(self, handle):
-        self._record("unsubscribe", handle)
-        with self._lock:
-            return self._subscribers.pop(handle, None) is not None
-
-
-class _MemorySubscriber:
-    """What ALMemory.subscriber(key) returns: an object whose ``signal`` fires with each new value."""
-
-    def __init__(self) -> None:
-        self.signal = qi.Signal("(m)")
-
-
-class _Memory(_Service):
-    _name = "ALMemory"
-
-    def __init__(self, pepper: SimulatedPepper) -> None:
-        super().__init__(pepper)
-        self._data: dict[str, Any] = {}
-        self._subscribers: dict[str, _MemorySubscriber] = {}
-        self._lock = threading.Lock()
-
-    @qi.bind(qi.Object, [qi.String])
-    def subscriber(self, key):
-        self._record("subscriber", key)
-        with self._lock:
-            return self._subscribers.setdefault(key, _MemorySubscriber())
-
-    @qi.bind(qi.Void, [qi.String, qi.Dynamic])
-    def raiseEvent(self, key, value):
-        self._record("raiseEvent", key, value)
-        self._raise(key, value)
-
-    @qi.bind(qi.Void, [qi.String, qi.Dynamic])
-    def insertData(self, key, value):
-        self._record("insertData", key, value)
-        with self._lock:
-            self._data[key] = value
-
-    @qi.bind(qi.Dynamic, [qi.String])
-    def getData(self, key):
-        self._record("getData", key)
-        with self._lock:
-            if key not in self._data:
-                raise RuntimeError(f"ALMemory.getData: no data for key {key!r}")
-            return self._data[key]
-
-    @qi.nobind
-    def _raise(self, key: str, value: Any) -> None:
-        with self._lock:
-            self._data[key] = value
-            sub = self._subscribers.get(key)
-        if sub is not None:
-            sub.signal(value)
-
-
-class _BasicAwareness25(_Service):
-    """ALBasicAwareness as on NAOqi 2.5: started and stopped, no setEnabled."""
-
-    _name = "ALBasicAwareness"
-
-    @qi.bind(qi.Void, [])
-    def startAwareness(self):
-        self._record("startAwareness")
-        self._pepper.awareness_enabled = True
-
-    @qi.bind(qi.Void, [])
-    def stopAwareness(self):
-        self._record("stopAwareness")
-        self._pepper.awareness_enabled = False
-
-    @qi.bind(qi.Bool, [])
-    def isAwarenessRunning(self):
-        self._record("isAwarenessRunning")
-        return self._pepper.awareness_enabled
-
-
-class _BasicAwareness(_BasicAwareness25):
-    """ALBasicAwareness as on NAOqi 2.9: setEnabled/isEnabled (the 2.5 methods are kept, deprecated)."""
-
-    @qi.bind(qi.Void, [qi.Bool])
-    def setEnabled(self, enabled):
-        self._record("setEnabled", enabled)
-        self._pepper.awareness_enabled = bool(enabled)
-
-    @qi.bind(qi.Bool, [])
-    def isEnabled(self):
-        self._record("isEnabled")
-        return self._pepper.awareness_enabled
-
-
-class _AutonomousLife(_Service):
-    _name = "ALAutonomousLife"
-
-    @qi.bind(qi.String, [])
-    def getState(self):
-        self._record("getState")
-        return self._pepper.life_state
-
-    @qi.bind(qi.Void, [qi.String])
-    def setState(self, state):
-        self._record("setState", state)
-        if state not in LIFE_STATES:
-            raise RuntimeError(f"ALAutonomousLife.setState: unknown state {state!r}")
-        self._pepper.life_state = state
-        self._pepper.awake = state != "disabled"
-
-    @qi.bind(qi.Bool, [qi.String])
-    def getAutonomousAbilityEnabled(self, name):
-        self._record("getAutonomousAbilityEnabled", name)
-        return self._ability(name)
-
-    @qi.bind(qi.Void, [qi.String, qi.Bool])
-    def setAutonomousAbilityEnabled(self, name, enabled):
-        self._record("setAutonomousAbilityEnabled", name, enabled)
-        self._ability(name)
-        self._pepper.abilities[name] = bool(enabled)
-        if name == "BasicAwareness":  # the ability drives ALBasicAwareness, as on the robot
-            self._pepper.awareness_enabled = bool(enabled)
-
-    @qi.nobind
-    def _ability(self, name: str) -> bool:
-        if name not in self._pepper.abilities:
-            raise RuntimeError(f"ALAutonomousLife: unknown autonomous ability {name!r}")
-        return self._pepper.abilities[name]
-
-
-_SERVICES = (_TextToSpeech, _AnimatedSpeech, _Motion, _AnimationPlayer, _TabletService,
-             _VideoDevice, _Memory, _BasicAwareness, _AutonomousLife)
-SERVICE_NAMES = tuple(s._name for s in _SERVICES)
+def _link_rates(link: str | Mapping[int, float]) -> dict[int, float]:
+    if isinstance(link, str):
+        if link not in LINK_RATES:
+            raise ValueError(f"link {link!r} must be one of {sorted(LINK_RATES)} or {{resolution: fps}}")
+        return dict(LINK_RATES[link])
+    rates = {int(r): float(fps) for r, fps in dict(link).items()}
+    if set(rates) != set(RESOLUTIONS) or not all(fps > 0 for fps in rates.values()):
+        raise ValueError(f"link rates {rates} must give a positive fps for each resolution {sorted(RESOLUTIONS)}")
+    return rates
 
 
 class SimulatedPepper:
-    """A Pepper made of NAOqi services on a standalone qi session bound to loopback.
+    """A Pepper made of NAOqi services on a standalone qi session, reached through a loopback gateway.
 
     ``port=0`` takes an ephemeral port; :attr:`url` gives the one actually bound. ``speech_seconds``
-    is how long each say takes; ``motion_time_scale`` multiplies gesture keyframe times (0: instant);
-    ``naoqi_version="2.5"`` serves the older ALBasicAwareness (startAwareness/stopAwareness only).
-    The robot-side state (``awareness_enabled``, ``life_state``, ``abilities``, ``tablet_url``,
-    ``awake``) can be set before a test and read after it.
+    is how long each say takes; ``motion_time_scale`` multiplies gesture keyframe times (0: instant).
+    The robot-side state (``awareness_enabled``, ``life_state``, ``abilities``, ``awake``,
+    ``tablet_url``, ``tablet_wifi``, ``battery_percent``, ``languages``, ``camera_subscribers``) can
+    be set before a test and read after it.
     """
 
     def __init__(self, port: int = 0, *, frame_source: FrameSource | None = None,
-                 speech_seconds: float = 0.0, motion_time_scale: float = 0.0,
-                 naoqi_version: str = "2.9") -> None:
+                 speech_seconds: float = 0.0, motion_time_scale: float = 0.0, naoqi_version: str = "2.5",
+                 link: str | Mapping[int, float] = "wifi", languages: Sequence[str] = DEFAULT_LANGUAGES,
+                 tablet_wifi: str = "CONNECTED", tablet_browser: TabletBrowser | None = None,
+                 battery_percent: int = 78, credentials: tuple[str, str] = DEFAULT_CREDENTIALS) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port {port} must lie in [0, 65535]")
-        if naoqi_version not in ("2.5", "2.9"):
-            raise ValueError(f"naoqi_version {naoqi_version!r} must be '2.5' or '2.9'")
-        self.naoqi_version = naoqi_version
+        if naoqi_version not in VERSIONS:
+            raise ValueError(f"naoqi_version {naoqi_version!r} must be one of {sorted(VERSIONS)}")
+        if tablet_wifi not in WIFI_STATES:
+            raise ValueError(f"tablet_wifi {tablet_wifi!r} must be one of {WIFI_STATES}")
+        if not languages:
+            raise ValueError("languages: a robot has at least one TTS language")
+        self.naoqi_version, self.system_version = naoqi_version, VERSIONS[naoqi_version]
+        self.link_rates = _link_rates(link)
+        self.link_name = link if isinstance(link, str) else "custom"
         self.frame_source = frame_source or grey_frame
         self.speech_seconds = speech_seconds
         self.motion_time_scale = motion_time_scale
+        self.languages = list(languages)
+        self.credentials = credentials
         self.calls: list[Call] = []
+        self.refusals: list[Refusal] = []
         self.awareness_enabled = True
         self.life_state = "solitary"
         self.abilities = dict.fromkeys(AUTONOMOUS_ABILITIES, True)
         self.awake = True
         self.tablet_url: str | None = None
         self.tablet_visible = False
+        self.tablet_wifi = tablet_wifi
+        self.tablet_browser = tablet_browser
+        self.battery_percent = battery_percent
+        self.camera_subscribers: dict[str, Any] = {}
+        self.camera_available = True  # False: subscribeCamera answers an empty handle, as a robot whose camera failed
+        self.frames_served = self.frames_head_moving = self.head_commanded = 0
+        self.certificate_sha256: str | None = None
         self._port = port
         self._lock = threading.Lock()
         self._session: Any = None
+        self._gateway: QiGateway | None = None
         self._url: str | None = None
         self._services: dict[str, _Service] = {}
         self._stopping = threading.Event()
@@ -419,43 +165,76 @@ class SimulatedPepper:
         self._in_flight = 0
 
     @property
+    def tls(self) -> bool:
+        return self.naoqi_version == "2.9"
+
+    @property
     def url(self) -> str:
-        """``tcp://127.0.0.1:PORT`` of the running simulator."""
+        """``tcp://127.0.0.1:PORT`` (2.5) or ``tcps://127.0.0.1:PORT`` (2.9) of the running simulator."""
         if self._url is None:
             raise RuntimeError("SimulatedPepper is not started")
         return self._url
 
     @property
+    def login_url(self) -> str:
+        """:attr:`url` with the login in it on 2.9 (``tcps://nao:PASSWORD@127.0.0.1:PORT``)."""
+        if not self.tls:
+            return self.url
+        scheme, rest = self.url.split("://", 1)
+        return f"{scheme}://{self.credentials[0]}:{self.credentials[1]}@{rest}"
+
+    @property
     def port(self) -> int:
         return int(self.url.rsplit(":", 1)[1])
+
+    @property
+    def refused_logins(self) -> int:
+        return self._gateway.refused_logins if self._gateway is not None else 0
+
+    @property
+    def service_names(self) -> list[str]:
+        return [cls._name for cls in (SERVICES_29 if self.tls else SERVICES_25)]
 
     def start(self) -> Self:
         """Listen on loopback and register the services; returns self."""
         if self._session is not None:
             raise RuntimeError("SimulatedPepper already started")
         self._stopping.clear()
+        tls = None
+        if self.tls:
+            tls, der = self_signed_context()
+            self.certificate_sha256 = hashlib.sha256(der).hexdigest()
         session = qi.Session()
-        session.listenStandalone(f"tcp://127.0.0.1:{self._port}")
+        session.listenStandalone("tcp://127.0.0.1:0")
         endpoints = [e for e in session.endpoints() if e.startswith("tcp://127.0.0.1:")]
         if not endpoints:
             session.close()
             raise RuntimeError(f"SimulatedPepper: no loopback endpoint in {session.endpoints()}")
-        self._session, self._url = session, endpoints[0]
-        for cls in _SERVICES:
-            if cls is _BasicAwareness and self.naoqi_version == "2.5":
-                cls = _BasicAwareness25
+        for cls in SERVICES_29 if self.tls else SERVICES_25:
             service = cls(self)
             session.registerService(cls._name, service)
             self._services[cls._name] = service
-        logger.info("simulated Pepper listening on %s", self._url)
+        try:
+            self._gateway = QiGateway(("127.0.0.1", int(endpoints[0].rsplit(":", 1)[1])), port=self._port, tls=tls,
+                                      credentials=self.credentials if self.tls else None).start()
+        except Exception:
+            session.close()
+            self._services.clear()
+            raise
+        self._session = session
+        self._url = f"{'tcps' if self.tls else 'tcp'}://127.0.0.1:{self._gateway.port}"
+        logger.info("simulated Pepper (NAOqi %s) listening on %s", self.naoqi_version, self._url)
         return self
 
     def stop(self) -> None:
-        """Close the session (clients see the link drop); recorded calls stay readable."""
+        """Cut the clients' links and close the session; recorded calls stay readable."""
         session, self._session = self._session, None
+        gateway, self._gateway = self._gateway, None
+        if gateway is not None:
+            gateway.stop()  # first, so replies of calls cut short below never reach a client
+        self._stopping.set()  # calls waiting on the camera or speech return at once
         if session is not None:
-            session.close()  # first, so replies of calls cut short below never reach a client
-            self._stopping.set()
+            session.close()
             with self._idle:  # let calls cut short by the stop return before the process moves on
                 self._idle.wait_for(lambda: self._in_flight == 0, timeout=5.0)
             logger.info("simulated Pepper on %s stopped", self._url)
@@ -473,6 +252,12 @@ class SimulatedPepper:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def drop_links(self) -> int:
+        """Cut every client's link while the robot keeps running (a Wi-Fi drop); how many were cut."""
+        if self._gateway is None:
+            raise RuntimeError("SimulatedPepper is not started")
+        return self._gateway.drop_links()
 
     def touch_head(self, key: str = "FrontTactilTouched", value: float = 1.0) -> None:
         """Press a head sensor: raise the ALMemory event ``key`` with ``value`` to its subscribers."""
@@ -492,9 +277,24 @@ class SimulatedPepper:
         memory = self._services.get("ALMemory")
         return sorted(memory._subscribers) if memory is not None else []
 
+    def head_moving(self) -> bool:
+        """Whether something autonomous may move the head (and the camera in it) now."""
+        if not self.awake:
+            return False
+        return self.awareness_enabled or (self.life_state != "disabled"
+                                          and any(self.abilities.get(a) for a in HEAD_MOVERS))
+
+    def link_rate(self, resolution: int) -> float:
+        return self.link_rates[resolution]
+
     def _record(self, service: str, method: str, args: tuple[Any, ...]) -> None:
         with self._lock:
             self.calls.append(Call(service, method, args, time.monotonic()))
+
+    def _refused(self, service: str, method: str, args: tuple[Any, ...], reason: str) -> None:
+        logger.info("simulated Pepper refused %s.%s%r: %s", service, method, args, reason)
+        with self._lock:
+            self.refusals.append(Refusal(f"{service}.{method}", args, reason))
 
     def _speak(self) -> None:
         self._busy(self.speech_seconds)
@@ -512,8 +312,11 @@ class SimulatedPepper:
                 self._in_flight -= 1
                 self._idle.notify_all()
 
-    def _source_frame(self) -> np.ndarray:
+    def _camera_frame(self, resolution: int) -> np.ndarray:
         frame = np.asarray(self.frame_source())
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise RuntimeError(f"frame source gave {frame.shape} {frame.dtype}, expected (H, W, 3) uint8 BGR")
-        return frame
+        with self._lock:
+            self.frames_served += 1
+            self.frames_head_moving += self.head_moving()
+        return fit_frame(frame, *RESOLUTIONS[resolution])

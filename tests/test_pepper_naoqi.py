@@ -1,7 +1,9 @@
 """NaoqiRobot against SimulatedPepper over the real qi protocol on loopback, and the Robot contract.
 
-The contract tests run once against FakeRobot and once against NaoqiRobot + SimulatedPepper, through
-a small probe that reads what each backend recorded.
+The contract tests run against FakeRobot and against NaoqiRobot + SimulatedPepper in both profiles
+(NaoqiRobot over plain tcp to "2.5", over TLS with a login to "2.9"), through a small probe that reads
+what each backend recorded. The camera and Autonomous Life have their own files
+(``test_naoqi_camera.py``, ``test_naoqi_autonomy.py``).
 """
 
 from __future__ import annotations
@@ -16,17 +18,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from adapters.naoqi import (
-    K_BGR_COLOR_SPACE,
-    K_RGB_COLOR_SPACE,
-    K_TOP_CAMERA,
-    K_VGA,
-    NaoqiRobot,
-    decode_image,
-    redact_url,
-    split_url,
-    to_paper_frame,
-)
+from adapters.naoqi import NaoqiRobot, redact_url, split_url
+from adapters.naoqi_link import RobotLoginError, certificate_fingerprint
 from adapters.robot import (
     ARM_JOINTS,
     FRAME_HEIGHT,
@@ -35,9 +28,10 @@ from adapters.robot import (
     GestureError,
     Robot,
     RobotConnectionError,
+    RobotError,
     validate_gesture,
 )
-from sim.pepper import SimulatedPepper, fit_frame
+from sim.pepper import SimulatedPepper
 
 WAVE = {"names": ["RShoulderPitch", "RElbowRoll"], "angles": [[0.2, 1.0], [0.5, 0.3]], "times": [[0.5, 1.0], [0.5, 1.0]]}
 TOKEN = "tok-9f2c-SECRET"
@@ -70,16 +64,26 @@ def run() -> Iterator[Runner]:
     runner.loop.close()
 
 
+PROFILES = ["2.5", "2.9"]
+
+
+@pytest.fixture(params=PROFILES)
+def pepper(request: pytest.FixtureRequest) -> Iterator[SimulatedPepper]:
+    sim = SimulatedPepper(naoqi_version=request.param).start()
+    yield sim
+    sim.stop()
+
+
 @pytest.fixture
-def pepper() -> Iterator[SimulatedPepper]:
-    sim = SimulatedPepper().start()
+def pepper25() -> Iterator[SimulatedPepper]:
+    sim = SimulatedPepper(naoqi_version="2.5").start()
     yield sim
     sim.stop()
 
 
 @pytest.fixture
 def robot(pepper: SimulatedPepper, run: Runner) -> Iterator[NaoqiRobot]:
-    r = NaoqiRobot(pepper.url, attempts=3, backoff=0.05)
+    r = NaoqiRobot(pepper.login_url, attempts=3, backoff=0.05)
     run(r.connect())
     yield r
     run(r.close())
@@ -95,6 +99,8 @@ def free_port() -> int:
 
 
 class FakeProbe:
+    has_tablet = True
+
     def __init__(self, robot: FakeRobot) -> None:
         self.robot = robot
 
@@ -130,6 +136,10 @@ class NaoqiProbe:
     def n_calls(self) -> int:
         return len(self.sim.calls)
 
+    @property
+    def has_tablet(self) -> bool:
+        return not self.sim.tls  # no ALTabletService on a 2.9 Pepper
+
     def tablet(self) -> str | None:
         return self.sim.tablet_url if self.sim.tablet_visible else None
 
@@ -140,7 +150,7 @@ class NaoqiProbe:
         self.sim.touch_head()
 
 
-@pytest.fixture(params=["fake", "naoqi"])
+@pytest.fixture(params=["fake", "naoqi-2.5", "naoqi-2.9"])
 def backend(request: pytest.FixtureRequest, run: Runner) -> Iterator[tuple[Robot, Any]]:
     if request.param == "fake":
         fake = FakeRobot()
@@ -148,8 +158,8 @@ def backend(request: pytest.FixtureRequest, run: Runner) -> Iterator[tuple[Robot
         yield fake, FakeProbe(fake)
         run(fake.close())
         return
-    sim = SimulatedPepper().start()
-    r = NaoqiRobot(sim.url, attempts=2, backoff=0.05)
+    sim = SimulatedPepper(naoqi_version=request.param.split("-")[1]).start()
+    r = NaoqiRobot(sim.login_url, attempts=2, backoff=0.05)
     try:
         run(r.connect())
         yield r, NaoqiProbe(sim)
@@ -184,7 +194,8 @@ def test_contract_non_arm_joint_is_refused_before_any_call(backend, run, joint):
 def test_contract_tablet_shows_then_hides_the_url(backend, run):
     robot, probe = backend
     run(robot.show_tablet("http://198.18.0.1:8080/coach"))
-    assert probe.tablet() == "http://198.18.0.1:8080/coach"
+    # A robot without a tablet (NAOqi 2.9) takes both calls and shows nothing: the session goes on.
+    assert probe.tablet() == ("http://198.18.0.1:8080/coach" if probe.has_tablet else None)
     run(robot.hide_tablet())
     assert probe.tablet() is None
 
@@ -252,141 +263,154 @@ def test_named_gesture_runs_through_the_animation_player(robot, pepper, run):
         run(robot.gesture({"animation": "animations/Stand/Waiting/Walk_1"}))
 
 
-def test_camera_subscribes_the_top_camera_once_and_unsubscribes_on_close(pepper, run):
-    r = NaoqiRobot(pepper.url, attempts=1)
-    run(r.connect())
-    run(r.get_frame())
-    run(r.get_frame())
-    run(r.close())
-    (sub,) = pepper.calls_to("ALVideoDevice", "subscribeCamera")
-    assert sub.args[1:4] == (K_TOP_CAMERA, K_VGA, K_BGR_COLOR_SPACE)
-    handles = {c.args[0] for c in pepper.calls_to("ALVideoDevice", "getImageRemote")}
-    assert len(pepper.calls_to("ALVideoDevice", "getImageRemote")) == 2
-    assert handles == {c.args[0] for c in pepper.calls_to("ALVideoDevice", "unsubscribe")}
+def test_the_robot_lists_its_languages_battery_and_version(robot, pepper, run):
+    assert run(robot.languages()) == pepper.languages
+    assert run(robot.battery()) == pepper.battery_percent
+    assert run(robot.system_version()).startswith(pepper.naoqi_version)
 
 
-def _pattern() -> np.ndarray:
-    rng = np.random.default_rng(0)
-    small = rng.integers(0, 256, size=(8, 12, 3), dtype=np.uint8)
-    return np.kron(small, np.ones((40, 40, 1), dtype=np.uint8))  # 320x480 blocks
+def test_a_language_the_robot_lacks_is_refused_by_it(robot, pepper, run):
+    with pytest.raises(RobotError, match="not installed"):
+        run(robot.say("Bonjour", "Klingon"))
+    assert [r.call for r in pepper.refusals] == ["ALTextToSpeech.say"]
 
 
-def test_frame_content_survives_the_trip_through_the_camera(run):
-    source = _pattern()
-    with SimulatedPepper(frame_source=lambda: source) as sim:
+def test_naoqi_2_5_has_a_tablet_and_reports_its_wifi(run):
+    with SimulatedPepper(naoqi_version="2.5", tablet_wifi="DISCONNECTED") as sim:
         r = NaoqiRobot(sim.url, attempts=1)
         try:
             run(r.connect())
-            frame = run(r.get_frame())
+            assert run(r.has_tablet()) and run(r.tablet_wifi()) == "DISCONNECTED"
         finally:
             run(r.close())
-    error = np.abs(frame.astype(int) - source.astype(int))
-    assert np.median(error) <= 2 and error.mean() < 12
 
 
-def test_rgb_image_is_decoded_to_bgr_and_bad_sizes_are_refused():
-    rgb = np.zeros((2, 3, 3), dtype=np.uint8)
-    rgb[..., 0] = 255  # red in RGB
-    bgr = decode_image([3, 2, 3, K_RGB_COLOR_SPACE, 0, 0, rgb.tobytes(), 0])
-    assert bgr[0, 0].tolist() == [0, 0, 255]
-    assert decode_image(None) is None
-    with pytest.raises(Exception, match="bytes"):
-        decode_image([3, 2, 3, K_BGR_COLOR_SPACE, 0, 0, b"\x00" * 5, 0])
+def test_a_robot_without_tablet_service_is_said_once_and_the_session_goes_on(run, caplog):
+    caplog.set_level(logging.WARNING)
+    with SimulatedPepper(naoqi_version="2.9") as sim:
+        r = NaoqiRobot(sim.login_url, attempts=1)
+        try:
+            run(r.connect())
+            assert not run(r.has_tablet()) and run(r.tablet_wifi()) is None
+            for _ in range(3):
+                run(r.show_tablet("http://198.18.0.1:8080/x/"))
+                run(r.hide_tablet())
+            run(r.say("still talking"))
+        finally:
+            run(r.close())
+    assert caplog.text.count("has no ALTabletService") == 1
+    assert sim.calls_to("ALTabletService") == [] and sim.calls_to("ALTextToSpeech", "say")
 
 
-def test_paper_frame_crop_keeps_the_centre():
-    vga = np.zeros((480, 640, 3), dtype=np.uint8)
-    vga[240, 320] = 255
-    out = to_paper_frame(vga)
-    assert out.shape == (320, 480, 3)
-    y, x = np.unravel_index(out[..., 0].argmax(), out.shape[:2])
-    assert abs(y - 160) <= 1 and abs(x - 240) <= 1
-    assert fit_frame(out, 640, 480).shape == (480, 640, 3)
-
-
-def test_prepare_from_rest_wakes_the_robot_and_restore_returns_everything(pepper, run):
-    pepper.life_state, pepper.awake, pepper.awareness_enabled = "disabled", False, False
-    pepper.abilities["BackgroundMovement"] = False
-    before = (pepper.life_state, pepper.awareness_enabled, dict(pepper.abilities))
-    r = NaoqiRobot(pepper.url, attempts=1)
+def test_close_releases_and_restores_even_when_restore_is_refused(pepper, run, monkeypatch):
+    r = NaoqiRobot(pepper.login_url, attempts=1)
     run(r.connect())
+    run(r.get_frame())
+    run(r.prepare())
+
+    async def refused() -> None:
+        raise RobotError("ALAutonomousLife.setState: refused")
+    monkeypatch.setattr(r.autonomy, "restore", refused)
+    run(r.close())
+    assert pepper.camera_subscribers == {}
+
+
+# -- credentials and NAOqi 2.9's login ------------------------------------------------------------------
+
+
+@pytest.fixture
+def pepper29() -> Iterator[SimulatedPepper]:
+    sim = SimulatedPepper(naoqi_version="2.9").start()
+    yield sim
+    sim.stop()
+
+
+def say_over(run: Runner, url: str, text: str) -> NaoqiRobot:
+    """Connect to ``url``, say ``text``, close; the robot object, for its attributes."""
+    r = NaoqiRobot(url, attempts=1)
     try:
-        run(r.prepare())
-        assert pepper.life_state == "solitary" and pepper.awake
-        assert not pepper.awareness_enabled and not any(
-            pepper.abilities[a] for a in ("BasicAwareness", "BackgroundMovement", "ListeningMovement"))
-        run(r.prepare())  # a second prepare must not overwrite what was saved
-        run(r.restore())
-        assert (pepper.life_state, pepper.awareness_enabled, dict(pepper.abilities)) == before
+        run(r.connect())
+        run(r.say(text))
     finally:
         run(r.close())
+    return r
 
 
-def test_prepare_uses_start_stop_awareness_on_naoqi_2_5(run):
-    with SimulatedPepper(naoqi_version="2.5") as sim:
-        r = NaoqiRobot(sim.url, attempts=1)
-        try:
-            run(r.connect())
-            run(r.prepare())
-            assert not sim.awareness_enabled
-            run(r.restore())
-        finally:
-            run(r.close())
-    methods = [c.method for c in sim.calls_to("ALBasicAwareness")]
-    assert methods == ["isAwarenessRunning", "stopAwareness", "startAwareness"] and sim.awareness_enabled
+def test_naoqi_2_9_speaks_tls_and_wants_the_login(pepper29, run):
+    assert pepper29.url.startswith("tcps://")
+    say_over(run, pepper29.login_url, "over TLS")
+    assert said(pepper29) == [("over TLS",)] and pepper29.refused_logins == 0
 
 
-def test_close_restores_what_prepare_changed(pepper, run):
-    r = NaoqiRobot(pepper.url, attempts=1)
-    run(r.connect())
-    run(r.prepare())
+@pytest.mark.parametrize("login, match", [
+    ("", "needs a login"), ("nao:wrong-password@", "refused the login of user 'nao'"),
+    ("intruder:simulated-pepper-password@", "refused the login of user 'intruder'")])
+def test_a_refused_login_is_one_clear_error_at_once_and_never_repeated(pepper29, run, login, match):
+    r = NaoqiRobot(pepper29.url.replace("tcps://", f"tcps://{login}"), attempts=5, backoff=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(RobotLoginError, match=match) as refused:
+        run(r.connect())
     run(r.close())
-    assert pepper.awareness_enabled and all(pepper.abilities.values())
+    assert time.monotonic() - t0 < 0.5  # no backoff: a wrong password stays wrong
+    assert "wrong-password" not in str(refused.value) and pepper29.refused_logins == 1
+    assert pepper29.calls == []
 
 
-# -- credentials ------------------------------------------------------------------------------------
+def test_plain_tcp_to_a_naoqi_2_9_port_fails_with_a_hint(pepper29, run):
+    r = NaoqiRobot(pepper29.url.replace("tcps://", "tcp://"), attempts=1)
+    with pytest.raises(RobotConnectionError, match="accepts only tcps://nao:PASSWORD@HOST:9503"):
+        run(r.connect())
+    run(r.close())
 
 
-def test_credentials_reach_libqi_but_never_the_logs(pepper, run, caplog, capfd):
+def test_tls_to_a_naoqi_2_5_port_fails_with_a_hint(pepper25, run):
+    r = NaoqiRobot(pepper25.url.replace("tcp://", "tcps://nao:x@"), attempts=1)
+    with pytest.raises(RobotConnectionError, match="tcp://HOST:9559"):
+        run(r.connect())
+    run(r.close())
+
+
+def test_credentials_reach_libqi_but_never_the_logs(pepper29, run, caplog, capfd):
     caplog.set_level(logging.DEBUG)
-    r = NaoqiRobot(pepper.url, user="nao", token=TOKEN, attempts=1)
+    user, password = pepper29.credentials
+    r = NaoqiRobot(pepper29.url, user=user, token=password, attempts=1)
     try:
         run(r.connect())
         run(r.say("hello"))
     finally:
         run(r.close())
-    assert r._auth is not None and r._auth.created >= 1  # libqi asked for an authenticator
+    assert r.link._auth.created >= 1 and pepper29.refused_logins == 0  # libqi asked, the robot accepted
     captured = capfd.readouterr()
-    assert TOKEN not in caplog.text and TOKEN not in captured.out + captured.err
-    assert TOKEN not in repr(r) and TOKEN not in repr(r._auth)
+    assert password not in caplog.text and password not in captured.out + captured.err
+    assert password not in repr(r) and password not in repr(r.link) and password not in repr(r.link._auth)
     assert "connected to robot" in caplog.text
 
 
-def test_credentials_from_url_userinfo_are_stripped_and_used(pepper, run, caplog):
+def test_credentials_from_url_userinfo_are_stripped_and_used(pepper29, run, caplog):
     caplog.set_level(logging.DEBUG)
-    r = NaoqiRobot(pepper.url.replace("tcp://", f"tcp://nao:{TOKEN}@"), attempts=1)
+    r = NaoqiRobot(pepper29.login_url, attempts=1)
     try:
         run(r.connect())
     finally:
         run(r.close())
-    assert r.url == pepper.url and r._auth.created >= 1 and TOKEN not in caplog.text
+    assert r.url == pepper29.url and pepper29.credentials[1] not in caplog.text
 
 
-def test_credentials_from_environment(pepper, run, monkeypatch):
-    monkeypatch.setenv("NAOQI_USER", "coach")
-    monkeypatch.setenv("NAOQI_TOKEN", TOKEN)
-    r = NaoqiRobot(pepper.url, attempts=1)
-    try:
-        run(r.connect())
-    finally:
-        run(r.close())
-    assert r._auth is not None and r._auth.newAuthenticator().initialAuthData() == {"user": "coach", "token": TOKEN}
+def test_credentials_from_environment(pepper29, run, monkeypatch):
+    monkeypatch.setenv("NAOQI_USER", pepper29.credentials[0])
+    monkeypatch.setenv("NAOQI_TOKEN", pepper29.credentials[1])
+    say_over(run, pepper29.url, "from the environment")
+    assert said(pepper29) == [("from the environment",)]
 
 
-def test_no_credentials_means_no_authenticator(pepper, monkeypatch):
+def test_no_credentials_means_no_authenticator(pepper25, monkeypatch):
     monkeypatch.delenv("NAOQI_USER", raising=False)
     monkeypatch.delenv("NAOQI_TOKEN", raising=False)
-    assert NaoqiRobot(pepper.url)._auth is None
+    assert NaoqiRobot(pepper25.url).link._auth is None
+
+
+def test_the_certificate_fingerprint_is_the_robots(pepper29):
+    assert certificate_fingerprint(pepper29.url) == pepper29.certificate_sha256
 
 
 @pytest.mark.parametrize("url, expected", [
@@ -398,10 +422,12 @@ def test_split_url(url, expected):
     assert split_url(url) == expected
 
 
-@pytest.mark.parametrize("url", ["http://pepper:80", "tcp://:9559", "tcp://host:99999", ""])
+@pytest.mark.parametrize("url", ["http://pepper:80", "tcp://:9559", "tcp://host:99999", "",
+                                 "tcps://nao:secret@host:9503/path", "tcp://host:9559?x=1"])
 def test_malformed_url_is_refused_without_leaking(url):
-    with pytest.raises(ValueError, match="robot url"):
+    with pytest.raises(ValueError, match="robot url") as refused:
         NaoqiRobot(url)
+    assert "secret" not in str(refused.value)
     assert "secret" not in redact_url("tcp://nao:secret@host:9559")
 
 
@@ -421,15 +447,16 @@ class Restartable:
     """A simulated Pepper that can be 'rebooted' on the same port, and a robot talking to it."""
 
     def __init__(self, run: Runner, **sim_options: Any) -> None:
-        self.run = run
+        self.run, self.options = run, sim_options
         self.first = SimulatedPepper(**sim_options).start()
         self.second: SimulatedPepper | None = None
-        self.robot = NaoqiRobot(self.first.url, attempts=5, backoff=0.05)
+        self.robot = NaoqiRobot(self.first.login_url, attempts=5, backoff=0.05)
         run(self.robot.connect())
 
     def restart(self) -> SimulatedPepper:
         self.first.stop()
-        self.second = SimulatedPepper(self.first.port).start()
+        options = {k: v for k, v in self.options.items() if k == "naoqi_version"}
+        self.second = SimulatedPepper(self.first.port, **options).start()
         return self.second
 
     def close(self) -> None:
@@ -455,8 +482,9 @@ def said(sim: SimulatedPepper) -> list[tuple[Any, ...]]:
     return [c.args for c in sim.calls_to("ALTextToSpeech", "say")]
 
 
-def test_restart_on_same_port_next_call_succeeds_and_nothing_is_repeated(restartable, run):
-    rig = restartable()
+@pytest.mark.parametrize("version", PROFILES)
+def test_restart_on_same_port_next_call_succeeds_and_nothing_is_repeated(restartable, run, version):
+    rig = restartable(naoqi_version=version)
     touched: list[str] = []
     rig.robot.on_touch(touched.append)
     run(rig.robot.say("one"))
@@ -488,11 +516,11 @@ def test_speech_cut_by_a_drop_is_not_said_again(restartable, run):
 def test_prepared_settings_are_reapplied_after_reconnect(restartable, run):
     rig = restartable()
     run(rig.robot.prepare())
-    second = rig.restart()  # a rebooted robot: awareness back on
+    second = rig.restart()  # a rebooted robot: awareness back on, Autonomous Life solitary
     run(rig.robot.say("still here"))
-    assert not second.awareness_enabled
+    assert not second.awareness_enabled and second.life_state == "disabled" and not second.head_moving()
     run(rig.robot.restore())
-    assert second.awareness_enabled
+    assert second.awareness_enabled and second.life_state == "solitary" and second.refusals == []
 
 
 def test_the_tablet_page_is_shown_again_after_reconnect(restartable, run):
