@@ -1,107 +1,65 @@
 """The web page on Pepper's tablet: the live overlay as MJPEG, the rep count and the instruction.
 
-Pepper's tablet (1280x800, an old Android WebView) loads ``/`` from this server. The page
-shows ``/stream.mjpg`` in an ``<img>`` and polls ``/status`` for the rep count and instruction.
-There are exactly three routes; everything else is 404, only GET and HEAD are served, request
-bodies are refused and the request line and headers are capped at 8 KiB, because the server
-may be bound to an address the robot's network can reach. It binds loopback unless told
-otherwise.
+The page shows a person exercising, which is private. Each :class:`TabletServer` makes an
+unguessable token (``secrets.token_urlsafe``) and serves everything under ``/<token>/``:
+:attr:`TabletServer.url` is what the tablet is told to show. A request without the token or with a
+wrong one gets 403, nothing streamed, and is counted (:attr:`TabletServer.refused`) in the log;
+:meth:`TabletServer.end` ends the session's page (streams close, its routes answer 410); every
+answer says ``Cache-Control: no-store``. The routes and limits are in :mod:`adapters.tablet_handler`.
+The page itself (``adapters/tablet_page/``) is ES5 with XMLHttpRequest: the tablet of a NAOqi 2.5
+Pepper has Android 5's old WebView. It loads nothing from elsewhere (its CSP says so).
 
 Frames are JPEG-encoded once per :meth:`TabletServer.update`; every stream client is sent the
 latest frame when it is ready for one, so a slow client skips frames instead of queueing them.
-Only the standard library's ``http.server`` is used (no extra dependency).
+Only the standard library's ``http.server`` is used (no extra dependency). It binds loopback
+unless told otherwise (:mod:`adapters.netaddr` picks the address facing the robot).
 """
 from __future__ import annotations
 
 import base64
 import hashlib
-import io
+import hmac
 import json
 import logging
-import select
+import secrets
 import socket
 import socketserver
 import threading
 import time
 from collections.abc import Mapping
-from http.server import BaseHTTPRequestHandler, HTTPServer
+from dataclasses import dataclass
+from http.server import HTTPServer
+from importlib import resources
 from typing import Any
 
 import cv2
 import numpy as np
 
+from adapters.tablet_handler import BOUNDARY, MAX_HEADER_BYTES, MAX_REQUEST_LINE, REPEAT_AFTER, _Handler
+
 logger = logging.getLogger(__name__)
 
-MAX_REQUEST_LINE = 8192
-MAX_HEADER_BYTES = 8192
-BOUNDARY = "frame"
-REPEAT_AFTER = 0.2  # seconds before a held frame is sent again (see _Handler._stream)
-ROUTES = ("/", "/stream.mjpg", "/status")
-_CORE_STATUS_KEYS = frozenset({"frames", "rep", "instruction", "clients", "width", "height"})
+__all__ = ["BOUNDARY", "MAX_HEADER_BYTES", "MAX_REQUEST_LINE", "REPEAT_AFTER", "Probe", "TabletServer"]
 
-# Plain ES5 and XMLHttpRequest: Pepper's tablet WebView is old. No external resources.
-_STYLE = """
-html, body { margin: 0; height: 100%; background: #111; color: #eee; overflow: hidden;
-  font-family: "Helvetica Neue", Arial, sans-serif; }
-body { display: flex; width: 100vw; height: 100vh; }
-#live { flex: 1; display: flex; align-items: center; justify-content: center; background: #000; }
-#view { width: 100%; height: 100%; object-fit: contain; }
-#side { width: 300px; padding: 40px 32px; box-sizing: border-box; display: flex;
-  flex-direction: column; background: #1b1b1f; }
-#side .label { font-size: 28px; letter-spacing: 4px; color: #8a8f98; }
-#rep { font-size: 160px; font-weight: bold; line-height: 1.1; color: #fff; }
-#instruction { margin-top: 40px; font-size: 40px; line-height: 1.25; color: #4aa3ff; }
-"""
-_SCRIPT = """
-(function () {
-  var rep = document.getElementById('rep');
-  var instruction = document.getElementById('instruction');
-  var view = document.getElementById('view');
-  var lost = false;
-  function reconnect() { view.src = '/stream.mjpg?t=' + new Date().getTime(); }
-  function poll() {
-    var xhr = new XMLHttpRequest();
-    xhr.open('GET', '/status', true);
-    xhr.timeout = 2000;
-    xhr.onload = function () {
-      if (xhr.status !== 200) { return; }
-      var s;
-      try { s = JSON.parse(xhr.responseText); } catch (e) { return; }
-      rep.textContent = (s.rep === null || s.rep === undefined) ? '-' : String(s.rep);
-      instruction.textContent = s.instruction || '';
-      if (lost) { lost = false; reconnect(); }
-    };
-    xhr.onerror = function () { lost = true; };
-    xhr.ontimeout = function () { lost = true; };
-    xhr.onloadend = function () { setTimeout(poll, 500); };
-    xhr.send();
-  }
-  view.onerror = function () { setTimeout(reconnect, 1000); };
-  poll();
-})();
-"""
-_PAGE = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<meta name="viewport" content="width=1280, height=800, initial-scale=1, user-scalable=no">
-<title>Pepper coach</title>
-<style>{_STYLE}</style></head>
-<body>
-<div id="live"><img id="view" src="/stream.mjpg" alt="live view"></div>
-<div id="side"><div class="label">REP</div><div id="rep">-</div><div id="instruction"></div></div>
-<script>{_SCRIPT}</script>
-</body></html>
-""".encode()
+_CORE_STATUS_KEYS = frozenset({"frames", "rep", "instruction", "clients", "width", "height"})
+REFUSALS_LOGGED = 20  # refused requests logged one by one; after that every 100th
+
+
+def _asset(name: str) -> str:
+    return resources.files("adapters").joinpath("tablet_page", name).read_text(encoding="utf-8")
 
 
 def _csp_hash(text: str) -> str:
     return "'sha256-" + base64.b64encode(hashlib.sha256(text.encode("utf-8")).digest()).decode("ascii") + "'"
 
 
-# 'unsafe-inline' only for browsers without CSP2 hashes; CSP2 browsers ignore it next to a hash.
-_PAGE_CSP = (
+PAGE_STYLE, PAGE_SCRIPT = _asset("page.css"), _asset("page.js")
+PAGE = _asset("page.html").replace("{{STYLE}}", PAGE_STYLE).replace("{{SCRIPT}}", PAGE_SCRIPT).encode("utf-8")
+# 'unsafe-inline' only for browsers without CSP2 hashes (the old WebView); CSP2 browsers ignore it next to a hash.
+PAGE_CSP = (
     "default-src 'none'; img-src 'self'; connect-src 'self'; base-uri 'none'; form-action 'none'; "
-    f"frame-ancestors 'none'; script-src 'unsafe-inline' {_csp_hash(_SCRIPT)}; "
-    f"style-src 'unsafe-inline' {_csp_hash(_STYLE)}"
+    f"frame-ancestors 'none'; script-src 'unsafe-inline' {_csp_hash(PAGE_SCRIPT)}; "
+    f"style-src 'unsafe-inline' {_csp_hash(PAGE_STYLE)}"
 )
 
 
@@ -160,149 +118,27 @@ class _Feed:
             self._cond.notify_all()
 
 
-class _Handler(BaseHTTPRequestHandler):
-    """One request per connection (HTTP/1.0), three routes, strict limits."""
+@dataclass
+class Probe:
+    """A one-time check that a browser loaded the page: show :attr:`url`, then :meth:`wait`."""
 
-    server: _Server
-    server_version = "pepper-coach-tablet"
-    protocol_version = "HTTP/1.0"
+    value: str
+    url: str
+    issued: float
+    seconds: float | None = None  # from issue to the page's report
+    user_agent: str | None = None
+    client: str | None = None
 
-    def version_string(self) -> str:
-        return self.server_version
+    def __post_init__(self) -> None:
+        self._event = threading.Event()
 
-    def setup(self) -> None:
-        self.timeout = self.server.client_timeout
-        super().setup()
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(timeout)
 
-    def handle(self) -> None:
-        self.close_connection = True
-        self.command, self.request_version, self.requestline, self.path = "", "HTTP/1.0", "", ""
-        try:
-            self._handle_request()
-        except (TimeoutError, ConnectionError) as exc:
-            logger.debug("tablet client %s: %s", self.client_address[0], exc)
-
-    def _handle_request(self) -> None:
-        raw = self.rfile.readline(MAX_REQUEST_LINE + 1)
-        if not raw:
-            return
-        if len(raw) > MAX_REQUEST_LINE:
-            self.send_error(414, f"request line longer than {MAX_REQUEST_LINE} bytes")
-            return
-        self.raw_requestline = raw
-        header_block = self._read_header_block()
-        if header_block is None:
-            self.send_error(431, f"request headers longer than {MAX_HEADER_BYTES} bytes")
-            return
-        socket_file, self.rfile = self.rfile, io.BytesIO(header_block)
-        try:
-            parsed = self.parse_request()
-        finally:
-            self.rfile = socket_file
-        if not parsed:
-            return
-        if self.request_version == "HTTP/0.9":
-            self.send_error(400, "HTTP/0.9 requests are not served")
-            return
-        self._dispatch()
-
-    def _read_header_block(self) -> bytes | None:
-        """Header lines up to the blank line, or None once they pass the cap."""
-        lines, total = [], 0
-        while True:
-            line = self.rfile.readline(MAX_HEADER_BYTES + 1 - total)
-            total += len(line)
-            if total > MAX_HEADER_BYTES:
-                return None
-            lines.append(line)
-            if line in (b"\r\n", b"\n", b""):
-                return b"".join(lines)
-
-    def _dispatch(self) -> None:
-        if self.command not in ("GET", "HEAD"):
-            self._send(405, b"only GET and HEAD\n", "text/plain; charset=utf-8", {"Allow": "GET, HEAD"})
-            return
-        length = (self.headers.get("Content-Length") or "0").strip()
-        if self.headers.get("Transfer-Encoding") is not None or length != "0":
-            self.send_error(413, "request bodies are not accepted")
-            return
-        # The target as sent: parse_request folds a leading "//" into "/", which is not a route here.
-        route = self.requestline.split()[1].split("?", 1)[0]
-        if route == "/":
-            self._send(200, _PAGE, "text/html; charset=utf-8", {"Content-Security-Policy": _PAGE_CSP})
-        elif route == "/status":
-            body = json.dumps(self.server.feed.snapshot(), allow_nan=False).encode("utf-8")
-            self._send(200, body, "application/json")
-        elif route == "/stream.mjpg":
-            self._stream()
-        else:
-            self.send_error(404)
-
-    def _headers(self, code: int, content_type: str, extra: Mapping[str, str]) -> None:
-        self.send_response(code)
-        self.send_header("Content-Type", content_type)
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.send_header("Referrer-Policy", "no-referrer")
-        self.send_header("Connection", "close")
-        for name, value in extra.items():
-            self.send_header(name, value)
-        self.end_headers()
-
-    def _send(self, code: int, body: bytes, content_type: str, extra: Mapping[str, str] | None = None) -> None:
-        self._headers(code, content_type, {"Content-Length": str(len(body)), **(extra or {})})
-        if self.command != "HEAD":
-            self.wfile.write(body)
-
-    def send_error(self, code: int, message: str | None = None, explain: str | None = None) -> None:
-        """Plain-text errors (the standard HTML page would echo request text back)."""
-        reason = self.responses.get(code, ("error",))[0]
-        self.log_error("%d %s", code, message or reason)
-        text = f"{code} {reason}" + (f": {message}" if message else "") + "\n"
-        self._send(code, text.encode("utf-8", "replace"), "text/plain; charset=utf-8")
-
-    def _stream(self) -> None:
-        self._headers(200, f"multipart/x-mixed-replace; boundary={BOUNDARY}", {"Pragma": "no-cache"})
-        if self.command == "HEAD":
-            return
-        feed = self.server.feed
-        feed.add_client(+1)
-        try:
-            # Each part ends with the next boundary at once, and a frame that no newer one follows
-            # within REPEAT_AFTER is sent once more: Chromium shows a part only when the next part
-            # begins, so a held pose (or the first frame) would otherwise never appear.
-            self.wfile.write(f"--{BOUNDARY}\r\n".encode("ascii"))
-            seen, repeated, last = 0, True, b""
-            while not feed.closed:
-                jpeg, newest = feed.wait_newer(seen, timeout=0.5 if repeated else REPEAT_AFTER)
-                if jpeg is None:
-                    if not repeated:
-                        jpeg, repeated = last, True
-                    elif self._peer_closed():
-                        break
-                    else:
-                        continue
-                else:
-                    seen, repeated, last = newest, False, jpeg
-                head = f"Content-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
-                self.wfile.write(head + jpeg + f"\r\n--{BOUNDARY}\r\n".encode("ascii"))
-        except OSError as exc:  # the client went away, or stop() shut its socket
-            logger.debug("tablet stream to %s ended: %s", self.client_address[0], exc)
-        finally:
-            feed.add_client(-1)
-
-    def _peer_closed(self) -> bool:
-        """Between frames, notice a client that hung up (else it holds a thread until the next frame)."""
-        readable, _, _ = select.select([self.connection], [], [], 0)
-        if not readable:
-            return False
-        try:
-            return self.connection.recv(1, socket.MSG_PEEK) == b""
-        except OSError:
-            return True
-
-    def log_message(self, format: str, *args: Any) -> None:
-        logger.debug("tablet %s: " + format, self.client_address[0], *args)
+    def _hit(self, user_agent: str, client: str) -> None:
+        self.seconds = round(time.monotonic() - self.issued, 3)
+        self.user_agent, self.client = user_agent, client
+        self._event.set()
 
 
 class _Server(HTTPServer):
@@ -310,12 +146,19 @@ class _Server(HTTPServer):
 
     request_queue_size = 16
 
-    def __init__(self, address: tuple[str, int], feed: _Feed, *, max_connections: int,
+    def __init__(self, address: tuple[str, int], feed: _Feed, token: str, *, max_connections: int,
                  client_timeout: float) -> None:
         self.address_family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
         self.feed = feed
+        self.page = (PAGE, PAGE_CSP)
         self.max_connections = max_connections
         self.client_timeout = client_timeout
+        self.refused = 0
+        self.page_loads = 0
+        self.ended = False
+        self.stopping = False
+        self._token = token.encode("ascii")
+        self._probes: dict[str, Probe] = {}
         self._lock = threading.Lock()
         self._active: dict[threading.Thread, socket.socket] = {}
         super().__init__(address, _Handler)
@@ -325,9 +168,41 @@ class _Server(HTTPServer):
         socketserver.TCPServer.server_bind(self)
         self.server_name, self.server_port = str(self.server_address[0]), int(self.server_address[1])
 
+    def access(self, first_segment: str) -> str:
+        """"ok", "ended" (the session's token after :meth:`TabletServer.end`) or "refused"."""
+        if not hmac.compare_digest(first_segment.encode("utf-8", "replace"), self._token):
+            return "refused"
+        return "ended" if self.ended else "ok"
+
+    def refuse(self, client: str) -> None:
+        with self._lock:
+            self.refused += 1
+            n = self.refused
+        if n <= REFUSALS_LOGGED or n % 100 == 0:
+            logger.warning("tablet: refused a request from %s without the session's token (%d refused so far)",
+                           client, n)
+
+    def add_probe(self, probe: Probe) -> None:
+        with self._lock:
+            self._probes[probe.value] = probe
+
+    def loaded(self, probe: str, user_agent: str, client: str) -> bool:
+        """The page reports it loaded; a probe counts once. False for an unknown or used probe."""
+        with self._lock:
+            self.page_loads += 1
+            if not probe:
+                return True
+            found = self._probes.pop(probe, None)
+        if found is None:
+            logger.warning("tablet: %s reported a page load with an unknown or used probe", client)
+            return False
+        found._hit(user_agent[:300], client)
+        logger.info("tablet: the page loaded on %s after %.2f s (%s)", client, found.seconds, found.user_agent)
+        return True
+
     def process_request(self, request: socket.socket, client_address: Any) -> None:
         with self._lock:
-            if self.feed.closed or len(self._active) >= self.max_connections:
+            if self.stopping or len(self._active) >= self.max_connections:
                 full = True
             else:
                 full = False
@@ -371,7 +246,7 @@ class _Server(HTTPServer):
 
 
 class TabletServer:
-    """Serves the tablet page, the MJPEG stream of overlay frames and a JSON status.
+    """Serves the tablet page, the MJPEG stream of overlay frames and a JSON status, under a token.
 
     Parameters
     ----------
@@ -399,6 +274,7 @@ class TabletServer:
         self._quality = int(jpeg_quality)
         self._max_connections = int(max_connections)
         self._client_timeout = float(client_timeout)
+        self._token = secrets.token_urlsafe(24)
         self._feed = _Feed()
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
@@ -408,14 +284,14 @@ class TabletServer:
         if self._server is not None:
             raise RuntimeError("tablet server already started")
         try:
-            self._server = _Server((self.host, self._requested_port), self._feed,
+            self._server = _Server((self.host, self._requested_port), self._feed, self._token,
                                    max_connections=self._max_connections, client_timeout=self._client_timeout)
         except OSError as exc:
             raise OSError(f"tablet: cannot listen on {self.host}:{self._requested_port}: {exc.strerror or exc}") from exc
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05},
                                         name="tablet-server", daemon=True)
         self._thread.start()
-        logger.info("tablet page at %s", self.url)
+        logger.info("tablet page at %s<token>/", self.base_url)
         return self
 
     @property
@@ -426,9 +302,34 @@ class TabletServer:
         return int(self._server.server_address[1])
 
     @property
-    def url(self) -> str:
+    def base_url(self) -> str:
+        """``http://HOST:PORT/`` (no token: what may be logged)."""
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/"
+
+    @property
+    def url(self) -> str:
+        """The session's page, ``http://HOST:PORT/<token>/``: what the tablet is told to show."""
+        return f"{self.base_url}{self._token}/"
+
+    @property
+    def refused(self) -> int:
+        """Requests refused for want of the session's token."""
+        return self._server.refused if self._server is not None else 0
+
+    @property
+    def page_loads(self) -> int:
+        """Times the page reported that it loaded."""
+        return self._server.page_loads if self._server is not None else 0
+
+    def probe(self) -> Probe:
+        """A one-time probe: show its URL on the tablet, then ``wait`` for the page to report back."""
+        if self._server is None:
+            raise RuntimeError("tablet server not started")
+        value = secrets.token_urlsafe(16)
+        probe = Probe(value, f"{self.url}?probe={value}", time.monotonic())
+        self._server.add_probe(probe)
+        return probe
 
     def update(self, frame_bgr: np.ndarray | None, *, rep: int | None = None, instruction: str | None = None,
                status_extra: Mapping[str, Any] | None = None) -> None:
@@ -459,15 +360,24 @@ class TabletServer:
         self._feed.publish(jpeg, size, None if rep is None else int(rep), instruction, extra)
 
     def status(self) -> dict[str, Any]:
-        """What ``/status`` would answer now."""
+        """What ``status`` would answer now."""
         return self._feed.snapshot()
+
+    def end(self) -> None:
+        """The session is over: streams stop now, the token's routes answer 410. Idempotent."""
+        self._feed.close()
+        if self._server is not None and not self._server.ended:
+            self._server.ended = True
+            logger.info("tablet: session page ended (%d page loads, %d requests refused)",
+                        self._server.page_loads, self._server.refused)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop serving, close every connection and join every thread. Idempotent."""
         server, thread = self._server, self._thread
         if server is None or thread is None:
             return
-        self._feed.close()
+        self.end()
+        server.stopping = True
         server.shutdown()
         thread.join(timeout)
         stuck = server.close_clients(timeout)

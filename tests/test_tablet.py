@@ -1,19 +1,20 @@
-"""The tablet server: three routes, strict limits, an MJPEG stream that never queues, a clean stop;
-and the real page in a real headless Chromium showing red and green joints."""
+"""The tablet server: the session's routes under its token (403 without it), strict limits, an MJPEG
+stream that never queues, the end of the session's page, a clean stop. The page itself in a real
+headless Chromium: ``test_tablet_page.py``."""
 from __future__ import annotations
 
 import json
-import os
+import logging
 import socket
 import threading
 import time
 from collections.abc import Iterator
+from urllib.parse import urlsplit
 
 import cv2
 import numpy as np
 import pytest
 
-from adapters.overlay import draw_overlay
 from adapters.tablet import (
     BOUNDARY,
     MAX_HEADER_BYTES,
@@ -21,8 +22,6 @@ from adapters.tablet import (
     REPEAT_AFTER,
     TabletServer,
 )
-from gwr.body25 import GROUPS, INDEX, JOINTS, N_JOINTS
-from tests.chromium import Chromium, find_chromium
 
 
 @pytest.fixture
@@ -58,12 +57,17 @@ def _get(server: TabletServer, target: str, method: str = "GET", extra: str = ""
     return _raw(server, f"{method} {target} HTTP/1.1\r\nHost: x\r\n{extra}\r\n".encode("latin-1"))
 
 
+def _p(server: TabletServer, route: str = "") -> str:
+    """The path of a route of the session's page: ``/<token>/route``."""
+    return urlsplit(server.url).path + route
+
+
 class _Stream:
     """A raw MJPEG client reading one part at a time."""
 
     def __init__(self, server: TabletServer, rcvbuf: int | None = None) -> None:
         self.sock = _connect(server, rcvbuf)
-        self.sock.sendall(b"GET /stream.mjpg HTTP/1.1\r\nHost: x\r\n\r\n")
+        self.sock.sendall(f"GET {_p(server, 'stream.mjpg')} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
         self.file = self.sock.makefile("rb")
         self.status_line = self.file.readline().decode()
         self.headers = {}
@@ -124,8 +128,14 @@ def _wait(predicate, timeout: float = 3.0) -> bool:
 
 def test_binds_loopback_on_an_ephemeral_port_by_default() -> None:
     with TabletServer() as a, TabletServer() as b:
-        assert a.url == f"http://127.0.0.1:{a.port}/"
+        assert a.base_url == f"http://127.0.0.1:{a.port}/" and a.url.startswith(a.base_url)
         assert a.port != b.port and a.port > 0
+
+
+def test_each_session_has_its_own_unguessable_token() -> None:
+    with TabletServer() as a, TabletServer() as b:
+        tokens = [urlsplit(s.url).path.strip("/") for s in (a, b)]
+    assert tokens[0] != tokens[1] and all(len(t) >= 32 and "/" not in t for t in tokens)
 
 
 def test_an_ipv6_loopback_host_gets_a_bracketed_url() -> None:
@@ -136,9 +146,9 @@ def test_an_ipv6_loopback_host_gets_a_bracketed_url() -> None:
     except OSError as exc:
         pytest.skip(f"cannot bind ::1: {exc}")
     try:
-        assert server.url == f"http://[::1]:{server.port}/"
+        assert server.url.startswith(f"http://[::1]:{server.port}/")
         with socket.create_connection(("::1", server.port), timeout=5) as sock:
-            sock.sendall(b"GET /status HTTP/1.0\r\n\r\n")
+            sock.sendall(f"GET {_p(server, 'status')} HTTP/1.0\r\n\r\n".encode())
             assert sock.recv(12) == b"HTTP/1.0 200"
     finally:
         server.stop()
@@ -150,20 +160,25 @@ def test_a_port_in_use_is_a_one_line_error(tablet: TabletServer) -> None:
 
 
 def test_page_shows_the_live_view_and_loads_nothing_from_outside(tablet: TabletServer) -> None:
-    code, headers, body = _get(tablet, "/")
+    code, headers, body = _get(tablet, _p(tablet))
     page = body.decode()
     assert code == 200 and headers["content-type"].startswith("text/html")
-    assert '<img id="view" src="/stream.mjpg"' in page
+    assert '<img id="view" src="stream.mjpg"' in page
     assert 'id="rep"' in page and 'id="instruction"' in page
     assert "http:" not in page and "https:" not in page and "//" not in page.replace("<!--", "")
     assert "default-src 'none'" in headers["content-security-policy"]
     assert int(headers["content-length"]) == len(body)
 
 
+def test_the_page_without_its_trailing_slash_is_redirected_to_it(tablet: TabletServer) -> None:
+    code, headers, _ = _get(tablet, _p(tablet).rstrip("/"))
+    assert code == 301 and headers["location"] == _p(tablet)
+
+
 def test_status_reports_frames_rep_instruction_clients_and_extras(tablet: TabletServer) -> None:
     tablet.update(_tagged_frame(1), rep=2, instruction="Lower your hips", status_extra={"user": "ada"})
     tablet.update(_tagged_frame(2))
-    code, headers, body = _get(tablet, "/status")
+    code, headers, body = _get(tablet, _p(tablet, "status"))
     status = json.loads(body)
     assert code == 200 and headers["content-type"] == "application/json"
     assert status == {"frames": 2, "rep": 2, "instruction": "Lower your hips", "clients": 0,
@@ -183,40 +198,106 @@ def test_a_frame_that_is_not_bgr_uint8_is_refused(tablet: TabletServer) -> None:
         tablet.update(np.zeros((32, 32), np.float32))
 
 
-@pytest.mark.parametrize("target", ["/index.html", "/status/", "//status", "/favicon.ico", "/stream.mjpg/x", "*"])
+# --- the token ------------------------------------------------------------------------------------
+
+def _wrong_tokens(server: TabletServer) -> list[str]:
+    token = urlsplit(server.url).path.strip("/")
+    return ["", "status", "stream.mjpg", "index.html", token[:-1], token + "x", token.upper(), token[1:] + token[0],
+            "%2e%2e", "*"]
+
+
+@pytest.mark.parametrize("route", ["", "status", "stream.mjpg", "loaded"])
+def test_without_the_token_or_with_a_wrong_one_it_is_403_nothing_streamed_and_counted(
+        tablet: TabletServer, route: str, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="adapters.tablet")
+    tablet.update(_tagged_frame(1), rep=3, instruction="secret")
+    wrong = _wrong_tokens(tablet)
+    for first in wrong:
+        target = f"/{first}/{route}" if first not in ("*",) else first
+        code, headers, body = _get(tablet, target)
+        assert code == 403 and headers["cache-control"] == "no-store", target
+        assert b"secret" not in body and b"\xff\xd8" not in body and len(body) < 64, target
+    assert tablet.refused == len(wrong) and tablet.status()["clients"] == 0
+    assert caplog.text.count("without the session's token") == len(wrong)
+    assert urlsplit(tablet.url).path.strip("/") not in caplog.text
+
+
+@pytest.mark.parametrize("route", ["", "status", "stream.mjpg"])
+def test_every_answer_says_no_store(tablet: TabletServer, route: str) -> None:
+    tablet.update(_tagged_frame(1))
+    code, headers, _ = _get(tablet, _p(tablet, route), method="HEAD")
+    assert code == 200 and headers["cache-control"] == "no-store"
+
+
+@pytest.mark.parametrize("target", ["index.html", "status/", "favicon.ico", "stream.mjpg/x", "../status"])
 def test_any_other_route_is_404(tablet: TabletServer, target: str) -> None:
-    assert _get(tablet, target)[0] == 404
+    assert _get(tablet, _p(tablet, target))[0] == 404
+    assert tablet.refused == 0
+
+
+def test_the_favicon_browsers_ask_for_is_404_not_an_intruder(tablet: TabletServer) -> None:
+    assert _get(tablet, "/favicon.ico")[0] == 404 and tablet.refused == 0
 
 
 @pytest.mark.parametrize("target", [
     "/../etc/passwd", "/%2e%2e/", "/%2e%2e/%2e%2e/etc/passwd", "/..%2f..%2fetc%2fpasswd",
-    "/stream.mjpg/../../etc/passwd", "/..\\..\\etc\\passwd", "http://127.0.0.1/../etc/passwd",
+    "/stream.mjpg/../../etc/passwd", "/..\\..\\etc\\passwd", "http://127.0.0.1/../etc/passwd", "//status",
 ])
 def test_path_traversal_finds_nothing(tablet: TabletServer, target: str) -> None:
-    code, _, body = _get(tablet, target)
-    assert code == 404 and b"root:" not in body
+    for path in (target, _p(tablet).rstrip("/") + target):
+        code, _, body = _get(tablet, path)
+        assert code in (403, 404) and b"root:" not in body
+
+
+def test_the_ended_session_stops_streaming_and_answers_410(tablet: TabletServer) -> None:
+    tablet.update(_tagged_frame(1))
+    stream = _Stream(tablet)
+    try:
+        stream.part()
+        tablet.end()
+        stream.sock.settimeout(3)
+        assert stream.file.read() is not None  # returns at EOF: the stream ended (else TimeoutError)
+    finally:
+        stream.close()
+    for route in ("", "status", "stream.mjpg"):
+        assert _get(tablet, _p(tablet, route))[0] == 410
+    assert tablet.refused == 0  # the tablet's last polls are not intruders
+    assert _get(tablet, "/status")[0] == 403
+
+
+def test_a_probe_counts_once_and_an_unknown_one_is_refused(tablet: TabletServer) -> None:
+    probe = tablet.probe()
+    value = probe.url.rsplit("probe=", 1)[1]
+    assert probe.url.startswith(tablet.url) and not probe.wait(0)
+    extra = "User-Agent: Mozilla/5.0 (Linux; Android 5.1) Chrome/44\r\n"
+    assert _get(tablet, _p(tablet, f"loaded?probe={value}"), extra=extra)[0] == 204
+    assert probe.wait(0) and probe.user_agent.endswith("Chrome/44") and probe.client == "127.0.0.1"
+    assert _get(tablet, _p(tablet, f"loaded?probe={value}"))[0] == 403  # one time only
+    assert _get(tablet, _p(tablet, "loaded?probe=guessed"))[0] == 403
+    assert _get(tablet, _p(tablet, "loaded?probe="))[0] == 204  # a session page load, no probe
+    assert tablet.page_loads == 4
 
 
 @pytest.mark.parametrize("method", ["POST", "PUT", "DELETE", "PATCH", "OPTIONS", "TRACE", "BREW"])
 def test_methods_other_than_get_and_head_are_405(tablet: TabletServer, method: str) -> None:
-    code, headers, _ = _get(tablet, "/status", method=method)
+    code, headers, _ = _get(tablet, _p(tablet, "status"), method=method)
     assert code == 405 and headers["allow"] == "GET, HEAD"
 
 
-@pytest.mark.parametrize("target", ["/", "/status", "/stream.mjpg"])
-def test_head_sends_headers_without_a_body(tablet: TabletServer, target: str) -> None:
+@pytest.mark.parametrize("route", ["", "status", "stream.mjpg"])
+def test_head_sends_headers_without_a_body(tablet: TabletServer, route: str) -> None:
     tablet.update(_tagged_frame(1))
-    code, headers, body = _get(tablet, target, method="HEAD")
+    code, headers, body = _get(tablet, _p(tablet, route), method="HEAD")
     assert code == 200 and body == b"" and "content-type" in headers
 
 
 def test_an_oversized_request_line_is_414(tablet: TabletServer) -> None:
-    assert _get(tablet, "/status?" + "a" * MAX_REQUEST_LINE)[0] == 414
+    assert _get(tablet, _p(tablet, "status?") + "a" * MAX_REQUEST_LINE)[0] == 414
 
 
 def test_a_request_line_within_the_limit_is_served(tablet: TabletServer) -> None:
-    query = "a" * (MAX_REQUEST_LINE - len("GET /status? HTTP/1.1\r\n"))
-    assert _get(tablet, "/status?" + query)[0] == 200
+    query = "a" * (MAX_REQUEST_LINE - len(f"GET {_p(tablet, 'status?')} HTTP/1.1\r\n"))
+    assert _get(tablet, _p(tablet, "status?") + query)[0] == 200
 
 
 @pytest.mark.parametrize("headers", [
@@ -224,16 +305,16 @@ def test_a_request_line_within_the_limit_is_served(tablet: TabletServer) -> None
     "".join(f"X-H{i}: {'h' * 90}\r\n" for i in range(MAX_HEADER_BYTES // 90)),
 ])
 def test_oversized_headers_are_431(tablet: TabletServer, headers: str) -> None:
-    assert _get(tablet, "/status", extra=headers)[0] == 431
+    assert _get(tablet, _p(tablet, "status"), extra=headers)[0] == 431
 
 
 def test_headers_within_the_limit_are_served(tablet: TabletServer) -> None:
-    assert _get(tablet, "/status", extra=f"X-Big: {'b' * (MAX_HEADER_BYTES - 200)}\r\n")[0] == 200
+    assert _get(tablet, _p(tablet, "status"), extra=f"X-Big: {'b' * (MAX_HEADER_BYTES - 200)}\r\n")[0] == 200
 
 
 @pytest.mark.parametrize("extra", ["Content-Length: 5\r\n", "Transfer-Encoding: chunked\r\n"])
 def test_request_bodies_are_refused(tablet: TabletServer, extra: str) -> None:
-    code, _, _ = _raw(tablet, f"GET /status HTTP/1.1\r\nHost: x\r\n{extra}\r\nhello".encode())
+    code, _, _ = _raw(tablet, f"GET {_p(tablet, 'status')} HTTP/1.1\r\nHost: x\r\n{extra}\r\nhello".encode())
     assert code == 413
 
 
@@ -333,108 +414,10 @@ def test_connections_past_the_limit_get_503() -> None:
     with TabletServer(max_connections=2) as server:
         held = [_connect(server), _connect(server)]
         try:
-            code, _, _ = _get(server, "/status")
+            code, _, _ = _get(server, _p(server, "status"))
             assert code == 503
         finally:
             for sock in held:
                 sock.close()
         assert _wait(lambda: len(_tablet_threads()) == 1)
-        assert _get(server, "/status")[0] == 200
-
-
-# --- the real page in headless Chromium ------------------------------------------------------------
-
-def _standing_pose() -> np.ndarray:
-    """A person standing in the 480x320 frame, BODY_25 order, all joints confident."""
-    xy = {
-        "Nose": (240, 60), "Neck": (240, 90), "RShoulder": (205, 92), "RElbow": (190, 135),
-        "RWrist": (185, 175), "LShoulder": (275, 92), "LElbow": (290, 135), "LWrist": (295, 175),
-        "MidHip": (240, 170), "RHip": (222, 170), "RKnee": (220, 225), "RAnkle": (218, 278),
-        "LHip": (258, 170), "LKnee": (260, 225), "LAnkle": (262, 278), "REye": (233, 53),
-        "LEye": (247, 53), "REar": (225, 58), "LEar": (255, 58), "LBigToe": (274, 292),
-        "LSmallToe": (280, 290), "LHeel": (258, 288), "RBigToe": (206, 292), "RSmallToe": (200, 290),
-        "RHeel": (222, 288),
-    }
-    kp = np.ones((N_JOINTS, 3))
-    for name, p in xy.items():
-        kp[INDEX[name], :2] = p
-    return kp
-
-
-@pytest.fixture
-def chromium(tmp_path) -> Iterator[Chromium]:
-    binary = find_chromium()
-    if binary is None:
-        if os.environ.get("CI"):
-            pytest.fail("chromium is not installed (the Makefile's system-deps target installs it)")
-        pytest.skip("chromium is not installed (make system-deps)")
-    browser = Chromium(binary, tmp_path / "chromium-profile").start()
-    yield browser
-    browser.stop()
-
-
-_TICKER = "(function(){var img=document.getElementById('view');var c=document.createElement('canvas');" \
-          "c.width=img.naturalWidth;c.height=img.naturalHeight;var g=c.getContext('2d');g.drawImage(img,0,0);" \
-          "return g.getImageData(c.width-32,32,1,1).data[0];})()"
-
-
-def test_tablet_page_in_chromium_streams_frames_with_red_and_green_joints(
-        tablet: TabletServer, chromium: Chromium) -> None:
-    kp = _standing_pose()
-    red = [name in GROUPS["arms"] for name in JOINTS]
-    stop = threading.Event()
-
-    def feed() -> None:
-        index = 0
-        while not stop.is_set():
-            index += 1
-            frame = draw_overlay(_tagged_frame(index), kp, red, rep=7, instruction="Raise your arms")
-            tablet.update(frame, rep=7, instruction="Raise your arms")
-            stop.wait(0.04)
-
-    feeder = threading.Thread(target=feed, name="test-feeder")
-    feeder.start()
-    page = chromium.page()
-    try:
-        page.call("Page.navigate", url=tablet.url)
-        assert page.wait_for("(function(){var v=document.getElementById('view');"
-                             "return v ? v.naturalWidth : 0;})()") == 480
-        assert page.wait_for("document.getElementById('rep').textContent == '7'")
-        assert page.evaluate("document.getElementById('instruction').textContent") == "Raise your arms"
-
-        # The <img> keeps receiving frames: the tagged block's grey level changes under the page's eyes.
-        seen = set()
-        deadline = time.monotonic() + 3.0
-        while len(seen) < 3 and time.monotonic() < deadline:
-            seen.add(page.evaluate(_TICKER) // 8)
-            time.sleep(0.05)
-        assert len(seen) >= 3, seen
-        before = tablet.status()
-        assert _wait(lambda: tablet.status()["frames"] > before["frames"] + 3)
-        assert before["clients"] >= 1
-
-        png = page.screenshot_png()
-        shot = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
-        assert shot.shape[:2] == (800, 1280)
-        b, g, r = shot[..., 0], shot[..., 1], shot[..., 2]
-        reds = np.argwhere((r > 180) & (g < 80) & (b < 80))
-        greens = np.argwhere((g > 180) & (r < 80) & (b < 80))
-        assert len(reds) > 100 and len(greens) > 100, (len(reds), len(greens))
-        box = page.evaluate("(function(){var r=document.getElementById('view').getBoundingClientRect();"
-                            "return [r.left, r.top, r.right, r.bottom];})()")
-        for found in (reds, greens):  # the colours come from the live view, not the page around it
-            ys, xs = found[:, 0], found[:, 1]
-            assert xs.min() >= box[0] - 1 and xs.max() <= box[2] + 1
-            assert ys.min() >= box[1] - 1 and ys.max() <= box[3] + 1
-
-        # A held pose (no newer frame follows) still reaches the screen.
-        stop.set()
-        feeder.join()
-        held = _tagged_frame(0)
-        held[:64, -64:] = 88
-        tablet.update(draw_overlay(held, kp, red))
-        assert page.wait_for(_TICKER + " > 72 && " + _TICKER + " < 104", timeout=3.0)
-    finally:
-        page.close()
-        stop.set()
-        feeder.join()
+        assert _get(server, _p(server, "status"))[0] == 200
