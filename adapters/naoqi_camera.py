@@ -135,28 +135,44 @@ class NaoqiCamera:
         self.handle: str | None = None
         self._lock = asyncio.Lock()
         self._generation = 0  # the link's generation the handle was made on
+        self._pending: asyncio.Future[str] | None = None
         link.before_drop.append(self._release_on_old_link)
 
     async def _subscribe(self, resolution: int) -> str:
-        stale = [h for h in await self._link.call("ALVideoDevice", "getSubscribers")
-                 if str(h).startswith(CAMERA_NAME)]
-        for handle in stale:
-            await self._link.call("ALVideoDevice", "unsubscribe", handle)
-        if stale:
-            self.released_stale.extend(stale)
-            logger.warning("robot at %s: released %d camera subscription(s) left by earlier sessions: %s",
-                           self._link.url, len(stale), ", ".join(stale))
+        """Subscribe (stale ones released first) and keep the handle, even when the caller is cancelled
+        while the robot answers: the subscription exists on the robot then, and must be released."""
+        task = asyncio.ensure_future(self._subscribe_now(resolution))
+        self._pending = task
+        return await asyncio.shield(task)
+
+    async def _subscribe_now(self, resolution: int) -> str:
+        await self._release_stale()
         handle = await self._link.call("ALVideoDevice", "subscribeCamera", CAMERA_NAME, K_TOP_CAMERA, resolution,
                                        K_BGR_COLOR_SPACE, self.fps)
-        self._generation = self._link.generation
         if not handle:
             raise RobotError(f"ALVideoDevice.subscribeCamera on {self._link.url} gave no handle: the camera has "
                              f"too many subscribers (NAOqi allows six per name); restart NAOqi if it persists")
-        logger.info("subscribed to the top camera of %s as %r (%s)", self._link.url, handle,
+        self.handle, self._generation = str(handle), self._link.generation
+        logger.info("subscribed to the top camera of %s as %r (%s)", self._link.url, self.handle,
                     resolution_label(resolution))
-        return str(handle)
+        return self.handle
+
+    async def _release_stale(self, final: bool = False) -> None:
+        """Unsubscribe every ``pepper_coach*`` subscription on the robot (none of them is in use)."""
+        stale = [h for h in await self._link.call("ALVideoDevice", "getSubscribers") if str(h).startswith(CAMERA_NAME)]
+        for handle in stale:
+            await self._link.call("ALVideoDevice", "unsubscribe", handle)
+        if stale and not final:
+            self.released_stale.extend(stale)
+            logger.warning("robot at %s: released %d camera subscription(s) left by earlier sessions: %s",
+                           self._link.url, len(stale), ", ".join(stale))
+        elif stale:
+            logger.info("robot at %s: released %s", self._link.url, ", ".join(stale))
 
     async def _unsubscribe(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None and not pending.done():  # a subscription the robot may be making now
+            await asyncio.wait([pending], timeout=self._link.connect_timeout)
         handle, self.handle = self.handle, None
         if handle is not None and self._link.connected():
             await self._link.call("ALVideoDevice", "unsubscribe", handle)
@@ -174,9 +190,12 @@ class NaoqiCamera:
             await self._link.call_once("ALVideoDevice", "unsubscribe", handle)
 
     async def release(self) -> None:
-        """Unsubscribe (if the link is up); the next frame subscribes again."""
+        """Unsubscribe (if the link is up), and any ``pepper_coach*`` a cut-short call left; the next
+        frame subscribes again."""
         async with self._lock:
             await self._unsubscribe()
+            if self._link.connected():
+                await self._release_stale(final=True)
 
     async def frame(self) -> np.ndarray | None:
         """The next frame as a 480x320 BGR image (None when the robot has none)."""
@@ -188,7 +207,7 @@ class NaoqiCamera:
                 if self.handle is not None and self._generation != self._link.generation:
                     self.handle = None  # made on a link since replaced: stale, released by the next subscription
                 if self.handle is None:
-                    self.handle = await self._subscribe(self.resolution)
+                    await self._subscribe(self.resolution)
                 try:
                     reply = await self._link.call("ALVideoDevice", "getImageRemote", self.handle, retry=RETRY_NEVER)
                 except RobotConnectionError:
@@ -207,7 +226,7 @@ class NaoqiCamera:
 
     async def _measure(self, resolution: int, seconds: float) -> Measurement:
         await self._unsubscribe()
-        handle = self.handle = await self._subscribe(resolution)
+        handle = await self._subscribe(resolution)
         arrivals: list[float] = []
         started = time.monotonic()
         try:

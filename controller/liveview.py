@@ -2,9 +2,10 @@
 
 The paper mirrors the camera on the tablet with the OpenPose skeleton drawn on it, each joint red
 when its error exceeds ``d_t,pose``. :class:`LiveView` listens to ``coach/<robot>/pose`` and
-``coach/<robot>/feedback``, draws the latest pose on the latest frame (the robot's camera through
-the Robot adapter, or a plain background) with :func:`adapters.overlay.draw_overlay`, and hands it
-to the :class:`~adapters.tablet.TabletServer` a few times a second. It also keeps, per repetition,
+``coach/<robot>/feedback``, draws the latest pose on the latest camera frame (shared with the pose
+loop through an :class:`~adapters.frames.FrameFeed`, or a plain background) with
+:func:`adapters.overlay.draw_overlay`, and hands it to the :class:`~adapters.tablet.TabletServer` a
+few times a second. When it stops, the tablet server stops streaming (the session's page is dead). It also keeps, per repetition,
 what the session report plots: the per-frame ``d_pose`` and the frame with the most red joints.
 """
 from __future__ import annotations
@@ -18,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from adapters.frames import FrameFeed
 from adapters.overlay import draw_overlay
-from adapters.robot import Robot, grey_frame
+from adapters.robot import grey_frame
 from adapters.tablet import TabletServer
 from gwr.messages import DEFAULT_PREFIX, key
 
@@ -48,13 +50,14 @@ class LiveView:
     bus : Bus
     tablet : TabletServer or None
         None: nothing is drawn, only the trace is kept.
-    robot : Robot or None
-        Frames come from ``robot.get_frame()``; None (or no frame) draws on a plain background.
+    frames : FrameFeed or None
+        The camera's frames (the latest is drawn); None (or no frame yet) draws on a plain background.
+        The view is the feed's last consumer: :meth:`stop` stops the feed too.
     """
 
-    def __init__(self, bus: Any, tablet: TabletServer | None, robot: Robot | None = None, *,
+    def __init__(self, bus: Any, tablet: TabletServer | None, frames: FrameFeed | None = None, *,
                  robot_id: str = "pepper", prefix: str = DEFAULT_PREFIX, refresh_s: float = REFRESH_S) -> None:
-        self.bus, self.tablet, self.robot = bus, tablet, robot
+        self.bus, self.tablet, self.frames = bus, tablet, frames
         self.keys = {k: key(robot_id, k, prefix) for k in ("pose", "feedback")}
         self.refresh_s = refresh_s
         self.keypoints: np.ndarray | None = None
@@ -86,6 +89,10 @@ class LiveView:
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
             self._task = None
+        if self.frames is not None:
+            await self.frames.stop()
+        if self.tablet is not None:
+            self.tablet.end()
 
     def update(self, change: dict[str, Any]) -> None:
         """What the session wants shown: ``instruction`` (str, "" clears) and/or ``rep``."""
@@ -131,16 +138,9 @@ class LiveView:
             trace.worst = (n_red, pose, list(self.joint_red))
 
     # ------------------------------------------------------------------ drawing
-    async def _frame(self) -> np.ndarray:
-        if self.robot is not None:
-            try:
-                frame = await self.robot.get_frame()
-            except Exception as exc:  # noqa: BLE001 - a camera hiccup must not stop the live view
-                logger.debug("live view: no camera frame (%s)", exc)
-                frame = None
-            if frame is not None:
-                return frame
-        return grey_frame()
+    def _frame(self) -> np.ndarray:
+        latest = self.frames.latest() if self.frames is not None else None
+        return latest.image if latest is not None else grey_frame()
 
     def render(self, frame: np.ndarray) -> np.ndarray:
         """The overlay of the latest pose and feedback on ``frame``."""
@@ -152,7 +152,7 @@ class LiveView:
     async def _draw_loop(self) -> None:
         assert self.tablet is not None
         while True:
-            frame = self.render(await self._frame())
+            frame = self.render(self._frame())
             self.tablet.update(frame, rep=self.rep, instruction=self.instruction or "")
             self.frames_drawn += 1
             await asyncio.sleep(self.refresh_s)

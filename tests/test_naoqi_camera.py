@@ -147,6 +147,20 @@ def test_auto_takes_the_largest_resolution_that_gives_ten_fps(run, rates, chosen
     assert sim.camera_subscribers == {}
 
 
+@pytest.mark.parametrize("after_s", [0.0, 0.01, 0.05, 0.5, 1.2])
+def test_a_frame_cancelled_at_any_point_leaves_no_subscription_after_close(pepper, run, after_s):
+    robot = connected(run, pepper, camera_resolution=None)  # auto: probes, several subscriptions
+
+    async def cancel_midway() -> None:
+        task = asyncio.ensure_future(robot.get_frame())
+        await asyncio.sleep(after_s)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    run(cancel_midway())
+    run(robot.close())
+    assert pepper.camera_subscribers == {}
+
+
 @pytest.mark.parametrize("resolution", [K_QQVGA, K_QVGA, K_VGA])
 def test_the_simulated_wifi_never_delivers_faster_than_softbanks_table(run, resolution):
     with SimulatedPepper() as sim:

@@ -2,9 +2,14 @@
 
 Poses come from the robot's camera through the pose estimator (``--pose-source camera``) or are
 replayed at 30 fps from an OpenPose ``--write_json`` folder. The feedback service runs in this
-process on its own loopback Zenoh session; the tablet page is served on ``--tablet-host`` (an
-address the robot can reach). The session ends when the poses end (farewell) or when the robot's
-head is touched; the report is written like the simulated one's.
+process on its own loopback Zenoh session. The session ends when the poses end (farewell) or when
+the robot's head is touched; the report is written like the simulated one's.
+
+The camera is subscribed once, by one :class:`~adapters.frames.FrameFeed` that the pose loop and the
+tablet's live view share, at ``--camera-resolution`` (``auto``: measured, the largest giving 10 fps).
+The tablet page is served on the address facing the robot (:mod:`adapters.netaddr`) under a
+per-session token; on a robot without ``ALTabletService``, or whose tablet has no Wi-Fi to reach
+it, the session goes on with speech and gestures, and says so.
 
 SIGINT/SIGTERM end the session as a head touch does (``coach simulate``'s :class:`StopSignals`):
 farewell, tablet hidden, the robot's awareness and autonomous life restored, profile and report
@@ -22,9 +27,12 @@ from typing import Any
 import numpy as np
 
 from adapters.bus import ZenohBus
+from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot, redact_url
+from adapters.naoqi_camera import parse_resolution
+from adapters.netaddr import HEAD_TABLET_HOST
 from adapters.openpose import read_sequence
-from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, Robot
+from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH
 from adapters.tablet import TabletServer
 from adapters.zenoh_config import default_config
 from behaviours.loader import load_behaviour
@@ -40,6 +48,7 @@ from controller.commands.simulate import (
     wait_for_service,
 )
 from controller.liveview import LiveView
+from controller.robot_args import add_robot_arguments, check_robot_args
 from controller.session import CoachSession
 from controller.userdata import add_user_data_options, data_dir_of, save_history, session_exercise
 from gwr.messages import key
@@ -57,12 +66,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="a coaching session on a real Pepper (NAOqi over qi)",
                        description="Coach one person on a Pepper: poses from its camera (pose estimator) or an "
                                    "OpenPose folder replayed at 30 fps; ends when the poses end or on a head touch.")
-    p.add_argument("--robot", required=True, help="NAOqi URL, e.g. tcp://192.168.1.10:9559")
+    add_robot_arguments(p)
     p.add_argument("--pose-source", default="camera", help="'camera' or an OpenPose --write_json folder")
     p.add_argument("--user", default="friend", help="user id (profile file name; spoken as the name)")
     p.add_argument("--model", type=Path, help="trained Subnode-GWR .npz (default: trained on simulated avatar 01)")
-    p.add_argument("--tablet-host", default="127.0.0.1",
-                   help="address the tablet page is served on; must be reachable from the robot")
+    p.add_argument("--camera-resolution", default="auto",
+                   help="auto (the largest giving 10 fps, measured), qqvga, qvga, vga or 4vga")
     p.add_argument("--robot-id", default="pepper", help="robot id in the key expressions")
     p.add_argument("--behaviour", type=Path, help="behaviour YAML (default: the shipped squat coach)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="output directory (report, profiles)")
@@ -92,6 +101,11 @@ def run(args: argparse.Namespace) -> int:
         check_user_id(args.user)
     except ValueError as exc:
         raise UsageError(f"--user: {exc}") from None
+    try:
+        args.camera_resolution = parse_resolution(args.camera_resolution)
+    except ValueError as exc:
+        raise UsageError(f"--camera-resolution: {exc}") from None
+    _, args.tablet_host = check_robot_args(args)
     behaviour = load_behaviour(args.behaviour)
     model = load_model(args.model) if args.model is not None else train_model("01")
     args.exercise = session_exercise(args.exercise, behaviour, model)
@@ -112,28 +126,32 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
     loop = asyncio.get_running_loop()
     robot_id = args.robot_id
     enrolled = enrolled_in(data_dir_of(args), args.user, args.exercise)
-    tablet = TabletServer(host=args.tablet_host).start()
-    service_bus = bus = service = None
-    robot = NaoqiRobot(args.robot)
+    service_bus = bus = service = tablet = feed = None
+    robot = NaoqiRobot(args.robot, camera_resolution=args.camera_resolution)
     tasks: list[asyncio.Task[Any]] = []
     with StopSignals() as signals:
         try:
-            service_bus = ZenohBus(default_config())
-            bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
-            service = InProcessService(service_bus, model, robot_id, data_dir_of(args), SimClock(1.0))
-            service.up()
-            await wait_for_service(bus, robot_id)
             try:
                 await robot.connect()
             except Exception as exc:  # noqa: BLE001 - any failure to reach the robot is one line for the user
                 raise OSError(f"--robot {redact_url(args.robot)}: {exc}") from None
             await robot.prepare()
-            view = LiveView(bus, tablet, robot, robot_id=robot_id).start()
+            tablet_note = await _tablet_problem(robot, args.tablet_host)
+            if tablet_note is None:
+                tablet = TabletServer(host=args.tablet_host).start()
+            service_bus = ZenohBus(default_config())
+            bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
+            service = InProcessService(service_bus, model, robot_id, data_dir_of(args), SimClock(1.0))
+            service.up()
+            await wait_for_service(bus, robot_id)
+            feed = FrameFeed(robot).start() if kind == "camera" or tablet is not None else None
+            view = LiveView(bus, tablet, feed, robot_id=robot_id).start()
             session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=args.user, exercise=args.exercise,
-                                   enrolled=enrolled, tablet_url=tablet.url, on_view=view.update)
+                                   enrolled=enrolled, tablet_url=tablet.url if tablet is not None else None,
+                                   on_view=view.update)
             signals.session = session
             tasks.append(loop.create_task(service.tick_forever()))
-            publish = loop.create_task(_camera(bus, robot_id, robot, source) if kind == "camera"
+            publish = loop.create_task(_camera(bus, robot_id, feed, source) if kind == "camera"
                                        else _replay(bus, robot_id, source))
             tasks.append(publish)
             publish.add_done_callback(lambda t: not t.cancelled() and session.running
@@ -143,17 +161,41 @@ async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind
             await robot.close()
             await service.close()  # the profile is flushed before the report is written
             history = save_history(data_dir_of(args), record, "run")
+            camera = {**robot.camera.report(), **(feed.stats() if feed is not None else {})}
             return finish(out, record, view, model, started, robot=redact_url(args.robot), pose_source=kind,
-                          history=history and str(history),
-                          stopped_by=signals.received)
+                          history=history and str(history), stopped_by=signals.received, camera=camera,
+                          tablet_page=_tablet_report(tablet, args.tablet_host, tablet_note),
+                          robot_settings={"problems": list(robot.autonomy.problems)})
         finally:
+            if feed is not None:
+                await feed.stop()
             await robot.close()
             if service is not None:
                 await service.close()
             for closing in (bus, service_bus):
                 if closing is not None:
                     closing.close()
-            tablet.stop()
+            if tablet is not None:
+                tablet.stop()
+
+
+async def _tablet_problem(robot: NaoqiRobot, host: str) -> str | None:
+    """Why the tablet cannot show the live view (said once in the log), or None when it can."""
+    if not await robot.has_tablet():
+        return "the robot has no ALTabletService"
+    wifi = await robot.tablet_wifi()
+    if wifi != "CONNECTED" and host != HEAD_TABLET_HOST:
+        logger.warning("the tablet's Wi-Fi is %s: it cannot load the live view from %s; connect the tablet to "
+                       "the robot's network (its settings), or run the coach on the robot; the session goes on "
+                       "with speech and gestures", wifi, host)
+        return f"the tablet's Wi-Fi is {wifi}"
+    return None
+
+
+def _tablet_report(tablet: TabletServer | None, host: str, note: str | None) -> dict[str, Any]:
+    if tablet is None:
+        return {"host": host, "shown": False, "why_not": note}
+    return {"host": host, "shown": True, "page_loads": tablet.page_loads, "refused": tablet.refused}
 
 
 def _pose_message(seq: int, keypoints: np.ndarray, stamp: float | None = None) -> dict[str, Any]:
@@ -174,15 +216,12 @@ async def _replay(bus: ZenohBus, robot_id: str, poses: np.ndarray) -> None:
     logger.info("pose replay finished (%d frames)", len(poses))
 
 
-async def _camera(bus: ZenohBus, robot_id: str, robot: Robot, estimator: Any) -> None:
-    """Estimate poses from the robot's camera frames and publish them, as fast as frames come."""
-    pose_key, seq = key(robot_id, "pose"), 0
+async def _camera(bus: ZenohBus, robot_id: str, feed: FrameFeed, estimator: Any) -> None:
+    """Estimate poses from the camera's frames and publish them, each newest frame once."""
+    pose_key, seq, seen = key(robot_id, "pose"), 0, 0
     while True:
-        taken = time.monotonic()  # before the estimator's 20-50 ms, which vary
-        frame = await robot.get_frame()
-        if frame is None:
-            await asyncio.sleep(0.05)
-            continue
-        keypoints = await asyncio.to_thread(estimator.estimate, frame)
-        bus.publish(pose_key, _pose_message(seq, keypoints, taken))
+        frame = await feed.next(seen)
+        seen = frame.seq
+        keypoints = await asyncio.to_thread(estimator.estimate, frame.image)
+        bus.publish(pose_key, _pose_message(seq, keypoints, frame.taken))  # stamped when asked for
         seq += 1

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from adapters.bus import ZenohBus
+from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot
 from adapters.robot import Robot
 from adapters.tablet import TabletServer
@@ -96,8 +97,10 @@ def report_and_exit(result: dict[str, Any]) -> int:
     130 if it was stopped by SIGINT (0 by SIGTERM, a normal stop)."""
     report = result["report"]
     stopped = report.get("stopped_by")
+    camera = report.get("camera") or {}
+    seen = f", camera {camera['resolution']} at {camera['fps']:.1f} fps" if camera.get("frames") else ""
     print(f"report: {result['json']} and {result['html']} ({len(report['reps'])} reps, "
-          f"{result['seconds']:.1f} s{', stopped by ' + stopped if stopped else ''})")
+          f"{result['seconds']:.1f} s{seen}{', stopped by ' + stopped if stopped else ''})")
     for problem in report.get("errors", []):
         print(f"  problem: {problem}")
     if not result["ok"]:
@@ -361,7 +364,9 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, place: Place, mode
             await robot.connect()
             stack.append(("robot", robot.close))
             await robot.prepare()
-            view = LiveView(bus, tablet, robot, robot_id=robot_id).start()
+            feed = FrameFeed(robot).start()  # the live view's camera (stopped with the view)
+            stack.append(("camera feed", feed.stop))
+            view = LiveView(bus, tablet, feed, robot_id=robot_id).start()
             session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=scenario.user,
                                    exercise=place.exercise, enrolled=enrolled, tablet_url=tablet.url,
                                    on_view=view.update)
@@ -384,7 +389,9 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, place: Place, mode
                                       "reps": list(scenario.reps), "time_scale": scenario.time_scale,
                                       "service": scenario.service},
                             faults=world["faults"], stopped_by=signals.received,
+                            camera={**robot.camera.report(), **feed.stats()},
                             simulated_pepper={"calls": peppers.calls(), "instances": len(peppers.instances),
+                                              "link": peppers.current.link_name,
                                               "tablet_visible": peppers.current.tablet_visible,
                                               "awareness_enabled": peppers.current.awareness_enabled,
                                               "life_state": peppers.current.life_state,
