@@ -84,7 +84,8 @@ class Autonomy:
             return
         call = self._link.call
         for name in self.saved["abilities"]:
-            await self._step(f"ability {name} off", call("ALAutonomousLife", "setAutonomousAbilityEnabled", name, False))
+            await self._step(f"ability {name} off",
+                             call("ALAutonomousLife", "setAutonomousAbilityEnabled", name, False))
         await self._step("ALBasicAwareness.setEnabled(False)", call("ALBasicAwareness", "setEnabled", False))
         now = await self._step("ALAutonomousLife.getState", call("ALAutonomousLife", "getState"))
         if now == "solitary":

@@ -5,8 +5,9 @@ when its error exceeds ``d_t,pose``. :class:`LiveView` listens to ``coach/<robot
 ``coach/<robot>/feedback``, draws the latest pose on the latest camera frame (shared with the pose
 loop through an :class:`~adapters.frames.FrameFeed`, or a plain background) with
 :func:`adapters.overlay.draw_overlay`, and hands it to the :class:`~adapters.tablet.TabletServer` a
-few times a second. When it stops, the tablet server stops streaming (the session's page is dead). It also keeps, per repetition,
-what the session report plots: the per-frame ``d_pose`` and the frame with the most red joints.
+few times a second. When it stops, the tablet server stops streaming (the session's page is dead).
+It also keeps, per repetition, what the session report plots: the per-frame ``d_pose`` and the
+frame with the most red joints.
 """
 from __future__ import annotations
 

@@ -5,43 +5,23 @@ names, argument order and return types, and records every call on the owning
 :class:`sim.pepper.SimulatedPepper`. What a real Pepper refuses, these refuse too (recorded in
 ``SimulatedPepper.refusals``):
 
-- ``ALVideoDevice``: at most six subscriptions per name (``name``, ``name_1`` .. ``name_5``; the
-  seventh gets an empty handle), kept until unsubscribed even when the client goes away; frames
-  paced by the link (:data:`LINK_RATES`, Softbank's table of remote frame rates: over Wi-Fi about
-  11 fps at kQVGA, 2.5 at kVGA), shared by all subscribers, and by the frame rate asked;
+- ``ALVideoDevice`` (:mod:`sim.video_device`): six subscriptions per name, kept until released,
+  frames paced by the link (Wi-Fi by default);
 - ``ALAutonomousLife.setState``: "interactive" and "safeguard" are states the robot enters itself;
 - ``ALTextToSpeech``: only the installed languages (``getAvailableLanguages``).
 """
 from __future__ import annotations
 
 import threading
-import time
 from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
-import numpy as np
 import qi
 
 from adapters.robot import ARM_JOINT_LIMITS
 
 if TYPE_CHECKING:
     from sim.pepper import SimulatedPepper
-
-# ALVideoDevice constants (NAOqi vision definitions).
-K_TOP_CAMERA, K_BOTTOM_CAMERA, K_DEPTH_CAMERA = 0, 1, 2
-RESOLUTIONS = {0: (160, 120), 1: (320, 240), 2: (640, 480), 3: (1280, 960)}  # kQQVGA .. k4VGA
-K_RGB_COLOR_SPACE, K_BGR_COLOR_SPACE = 11, 13
-CAMERA_MAX_FPS = 30.0
-SUBSCRIPTIONS_PER_NAME = 6
-LINK_LATENCY_S = 0.005  # the quickest answer to a frame request
-
-LINK_RATES: dict[str, dict[int, float]] = {
-    "wifi": {0: 30.0, 1: 11.0, 2: 2.5, 3: 0.5},
-    "ethernet": {0: 30.0, 1: 30.0, 2: 12.0, 3: 3.0},  # 100 Mb/s
-    "gigabit": {0: 30.0, 1: 30.0, 2: 30.0, 3: 10.0},
-    "local": {0: 30.0, 1: 30.0, 2: 30.0, 3: 29.0},  # a program running on the robot itself
-}
-"""Frames per second ``getImageRemote`` delivers per resolution over each kind of link."""
 
 LIFE_STATES = ("solitary", "interactive", "disabled", "safeguard")
 SELF_ENTERED_STATES = {
@@ -58,7 +38,7 @@ WIFI_STATES = ("IDLE", "SCANNING", "DISCONNECTED", "CONNECTED")
 HEAD_TABLET_HOST = "198.18.0.1"  # the head's address on its private link with the tablet
 
 
-class _Service:
+class Service:
     """Base of the simulated services: records calls on the owning SimulatedPepper."""
 
     _name = ""
@@ -76,7 +56,7 @@ class _Service:
         raise RuntimeError(f"{self._name}.{method}: {reason}")
 
 
-class _TextToSpeech(_Service):
+class _TextToSpeech(Service):
     _name = "ALTextToSpeech"
 
     def __init__(self, pepper: SimulatedPepper) -> None:
@@ -121,7 +101,7 @@ class _TextToSpeech(_Service):
         self._record("stopAll")
 
 
-class _AnimatedSpeech(_Service):
+class _AnimatedSpeech(Service):
     _name = "ALAnimatedSpeech"
 
     @qi.bind(qi.Void, [qi.String])
@@ -138,7 +118,7 @@ class _AnimatedSpeech(_Service):
         self._pepper._speak()
 
 
-class _Motion(_Service):
+class _Motion(Service):
     _name = "ALMotion"
 
     @qi.bind(qi.Void, [qi.Dynamic, qi.Dynamic, qi.Dynamic, qi.Bool])
@@ -176,7 +156,7 @@ class _Motion(_Service):
         return self._pepper.awake
 
 
-class _AnimationPlayer(_Service):
+class _AnimationPlayer(Service):
     _name = "ALAnimationPlayer"
 
     @qi.bind(qi.Bool, [qi.String])
@@ -185,7 +165,7 @@ class _AnimationPlayer(_Service):
         return True
 
 
-class _TabletService(_Service):
+class _TabletService(Service):
     """The tablet: shows a URL, and (with ``SimulatedPepper.tablet_browser``) really loads it when its
     Wi-Fi is connected or the page is served on the head's tablet link."""
 
@@ -234,86 +214,6 @@ class _TabletService(_Service):
         return self._pepper.tablet_wifi
 
 
-class _Subscription:
-    def __init__(self, camera: int, resolution: int, color_space: int, fps: int) -> None:
-        self.camera, self.resolution, self.color_space = camera, resolution, color_space
-        self.fps = max(1.0, min(float(fps), CAMERA_MAX_FPS))
-        self.next_at = 0.0
-
-
-class _VideoDevice(_Service):
-    _name = "ALVideoDevice"
-
-    def __init__(self, pepper: SimulatedPepper) -> None:
-        super().__init__(pepper)
-        self._lock = threading.Lock()
-        self._last_delivery = 0.0
-
-    @qi.bind(qi.String, [qi.String, qi.Int32, qi.Int32, qi.Int32, qi.Int32])
-    def subscribeCamera(self, name, cameraIndex, resolution, colorSpace, fps):
-        self._record("subscribeCamera", name, cameraIndex, resolution, colorSpace, fps)
-        if cameraIndex not in (K_TOP_CAMERA, K_BOTTOM_CAMERA):
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: camera {cameraIndex} not simulated")
-        if resolution not in RESOLUTIONS:
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: unknown resolution {resolution}")
-        if colorSpace not in (K_RGB_COLOR_SPACE, K_BGR_COLOR_SPACE):
-            raise RuntimeError(f"ALVideoDevice.subscribeCamera: color space {colorSpace} not simulated")
-        subscribers = self._pepper.camera_subscribers
-        if not self._pepper.camera_available:
-            self._pepper._refused(self._name, "subscribeCamera", (name,), "the camera is not available")
-            return ""
-        with self._lock:
-            for handle in [name] + [f"{name}_{i}" for i in range(1, SUBSCRIPTIONS_PER_NAME)]:
-                if handle not in subscribers:
-                    subscribers[handle] = _Subscription(cameraIndex, resolution, colorSpace, fps)
-                    return handle
-        self._pepper._refused(self._name, "subscribeCamera", (name,), "six subscriptions of this name")
-        return ""  # what NAOqi answers when it cannot subscribe
-
-    @qi.bind(qi.List(qi.String), [])
-    def getSubscribers(self):
-        self._record("getSubscribers")
-        with self._lock:
-            return list(self._pepper.camera_subscribers)
-
-    @qi.bind("(iiiiiiriffff)", [qi.String])
-    def getImageRemote(self, handle):
-        self._record("getImageRemote", handle)
-        with self._lock:
-            sub = self._pepper.camera_subscribers.get(handle)
-            if sub is None:
-                raise RuntimeError(f"ALVideoDevice.getImageRemote: no subscriber {handle!r}")
-            # The link delivers at most link_rate frames a second, all subscribers together; a
-            # client that asks again within that period waits for its turn.
-            taken = max(time.monotonic(), sub.next_at)
-            sub.next_at = taken + 1.0 / sub.fps
-            delivered = max(taken + LINK_LATENCY_S, self._last_delivery + 1.0 / self._pepper.link_rate(sub.resolution))
-            self._last_delivery = delivered
-        stopping = self._pepper._stopping
-        if stopping.wait(max(0.0, taken - time.monotonic())):
-            raise RuntimeError("ALVideoDevice.getImageRemote: NAOqi is stopping")
-        image, wall = self._pepper._camera_frame(sub.resolution), time.time()
-        if sub.color_space == K_RGB_COLOR_SPACE:
-            image = image[:, :, ::-1]
-        data = np.ascontiguousarray(image).tobytes()
-        if stopping.wait(max(0.0, delivered - time.monotonic())):
-            raise RuntimeError("ALVideoDevice.getImageRemote: NAOqi is stopping")
-        width, height = RESOLUTIONS[sub.resolution]
-        return (width, height, 3, sub.color_space, int(wall), int((wall % 1) * 1e6), data, sub.camera,
-                0.4969, -0.3863, -0.4969, 0.3863)
-
-    @qi.bind(qi.Bool, [qi.String])
-    def releaseImage(self, handle):
-        self._record("releaseImage", handle)
-        return True
-
-    @qi.bind(qi.Bool, [qi.String])
-    def unsubscribe(self, handle):
-        self._record("unsubscribe", handle)
-        with self._lock:
-            return self._pepper.camera_subscribers.pop(handle, None) is not None
-
-
 class _MemorySubscriber:
     """What ALMemory.subscriber(key) returns: an object whose ``signal`` fires with each new value."""
 
@@ -321,7 +221,7 @@ class _MemorySubscriber:
         self.signal = qi.Signal("(m)")
 
 
-class _Memory(_Service):
+class _Memory(Service):
     _name = "ALMemory"
 
     def __init__(self, pepper: SimulatedPepper) -> None:
@@ -364,7 +264,7 @@ class _Memory(_Service):
             sub.signal(value)
 
 
-class _BasicAwareness(_Service):
+class _BasicAwareness(Service):
     """ALBasicAwareness as on NAOqi 2.9: setEnabled/isEnabled."""
 
     _name = "ALBasicAwareness"
@@ -399,7 +299,7 @@ class _BasicAwareness25(_BasicAwareness):
         return self._pepper.awareness_enabled
 
 
-class _AutonomousLife(_Service):
+class _AutonomousLife(Service):
     _name = "ALAutonomousLife"
 
     @qi.bind(qi.String, [])
@@ -437,7 +337,7 @@ class _AutonomousLife(_Service):
         return self._pepper.abilities[name]
 
 
-class _Battery(_Service):
+class _Battery(Service):
     _name = "ALBattery"
 
     @qi.bind(qi.Int32, [])
@@ -446,7 +346,7 @@ class _Battery(_Service):
         return int(self._pepper.battery_percent)
 
 
-class _System(_Service):
+class _System(Service):
     _name = "ALSystem"
 
     @qi.bind(qi.String, [])
@@ -455,7 +355,7 @@ class _System(_Service):
         return self._pepper.system_version
 
 
-COMMON_SERVICES = (_TextToSpeech, _AnimatedSpeech, _Motion, _AnimationPlayer, _VideoDevice, _Memory,
-                   _AutonomousLife, _Battery, _System)
-SERVICES_25 = COMMON_SERVICES + (_TabletService, _BasicAwareness25)
-SERVICES_29 = COMMON_SERVICES + (_BasicAwareness,)  # no ALTabletService on a 2.9 Pepper
+COMMON_SERVICES = (_TextToSpeech, _AnimatedSpeech, _Motion, _AnimationPlayer, _Memory, _AutonomousLife, _Battery,
+                   _System)
+ONLY_25 = (_TabletService, _BasicAwareness25)
+ONLY_29 = (_BasicAwareness,)  # no ALTabletService on a 2.9 Pepper

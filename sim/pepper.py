@@ -12,7 +12,7 @@ names, and puts a :class:`sim.qi_gateway.QiGateway` in front: that is the port c
 Every call a client makes is recorded in ``calls``, every refusal a real robot would make in
 ``refusals``. The camera serves frames from a frame-source callable (plain grey 480x320 by
 default) fitted into the subscribed resolution, at the rate the link allows (``link``: a name of
-:data:`sim.naoqi_services.LINK_RATES`, realistic Wi-Fi by default, or ``{resolution: fps}``);
+:data:`sim.video_device.LINK_RATES`, realistic Wi-Fi by default, or ``{resolution: fps}``);
 ``frames_head_moving`` counts frames taken while something could move the head (the camera's
 place) -- awareness, or the autonomous abilities while Autonomous Life runs.
 """
@@ -35,15 +35,15 @@ from adapters.naoqi_link import quiet_qi_logs
 from adapters.robot import grey_frame
 from sim.naoqi_services import (
     AUTONOMOUS_ABILITIES,
+    COMMON_SERVICES,
     HEAD_MOVERS,
-    LINK_RATES,
-    RESOLUTIONS,
-    SERVICES_25,
-    SERVICES_29,
+    ONLY_25,
+    ONLY_29,
     WIFI_STATES,
-    _Service,
+    Service,
 )
 from sim.qi_gateway import QiGateway, self_signed_context
+from sim.video_device import LINK_RATES, RESOLUTIONS, VideoDevice
 
 if TYPE_CHECKING:
     from typing import Self
@@ -58,6 +58,7 @@ DEFAULT_LANGUAGES = ("English", "French", "German", "Japanese")
 DEFAULT_CREDENTIALS = ("nao", "simulated-pepper-password")
 
 FrameSource = Callable[[], np.ndarray]
+SERVICES = {"2.5": COMMON_SERVICES + (VideoDevice,) + ONLY_25, "2.9": COMMON_SERVICES + (VideoDevice,) + ONLY_29}
 
 
 class TabletBrowser(Protocol):
@@ -159,7 +160,7 @@ class SimulatedPepper:
         self._session: Any = None
         self._gateway: QiGateway | None = None
         self._url: str | None = None
-        self._services: dict[str, _Service] = {}
+        self._services: dict[str, Service] = {}
         self._stopping = threading.Event()
         self._idle = threading.Condition()
         self._in_flight = 0
@@ -193,7 +194,7 @@ class SimulatedPepper:
 
     @property
     def service_names(self) -> list[str]:
-        return [cls._name for cls in (SERVICES_29 if self.tls else SERVICES_25)]
+        return [cls._name for cls in SERVICES[self.naoqi_version]]
 
     def start(self) -> Self:
         """Listen on loopback and register the services; returns self."""
@@ -210,7 +211,7 @@ class SimulatedPepper:
         if not endpoints:
             session.close()
             raise RuntimeError(f"SimulatedPepper: no loopback endpoint in {session.endpoints()}")
-        for cls in SERVICES_29 if self.tls else SERVICES_25:
+        for cls in SERVICES[self.naoqi_version]:
             service = cls(self)
             session.registerService(cls._name, service)
             self._services[cls._name] = service

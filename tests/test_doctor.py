@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from controller.cli import main
-from sim.naoqi_services import LINK_RATES
+from sim.video_device import LINK_RATES
 from sim.pepper import SimulatedPepper
 from tests.tablet_browser import ChromiumTablet, chromium, tablet_browser  # noqa: F401 (fixtures)
 

@@ -26,7 +26,7 @@ from adapters.naoqi_camera import (
     to_paper_frame,
 )
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotError
-from sim.naoqi_services import LINK_RATES, SUBSCRIPTIONS_PER_NAME
+from sim.video_device import LINK_RATES, SUBSCRIPTIONS_PER_NAME
 from sim.pepper import SimulatedPepper, fit_frame
 from tests.test_pepper_naoqi import PROFILES, Runner, run  # noqa: F401 (fixture)
 

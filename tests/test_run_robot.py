@@ -35,7 +35,8 @@ def test_the_tablet_loads_the_session_page_which_is_dead_after_it(tmp_path, repl
     assert status == 0, report["errors"]
     (url,) = tablet_browser.shown
     assert url.startswith("http://127.0.0.1:") and report["tablet"] == [url]  # the URL the session showed
-    assert report["tablet_page"]["shown"] and report["tablet_page"]["page_loads"] >= 1 and report["tablet_page"]["refused"] == 0
+    page = report["tablet_page"]
+    assert page["shown"] and page["page_loads"] >= 1 and page["refused"] == 0
     assert report["camera"]["frames"] > 0 and subscribed == {}
     with pytest.raises(urllib.error.URLError):  # the session is over: nothing serves its page any more
         urllib.request.urlopen(url, timeout=2)

@@ -33,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "(the page must load), languages and battery: a table of OK / WARN / FAIL "
                                    "with what to do. Exit status 1 on any FAIL.")
     add_robot_arguments(p)
-    p.add_argument("--behaviour", type=Path, help="behaviour YAML whose languages are checked (default: the shipped one)")
+    p.add_argument("--behaviour", type=Path,
+                   help="behaviour YAML whose languages are checked (default: the shipped one)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--camera-seconds", type=float, default=2.0, help="how long each resolution is measured (s)")
     p.add_argument("--tablet-timeout", type=float, default=10.0, help="how long the tablet may take to load the page")
