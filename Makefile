@@ -19,11 +19,12 @@ $(STAMP): pyproject.toml | $(PY)
 
 venv: $(STAMP)
 
-# Debian packages the tests need: a headless Chromium for the tablet page test.
+# Debian packages the tests need: a headless Chromium for the tablet page test, openssl for the
+# certificates of the TLS tests (the simulated NAOqi 2.9 robot's, the Zenoh PKI).
 system-deps:
-	@if ! command -v chromium >/dev/null 2>&1; then \
-		echo "installing Debian's chromium (tablet page test)"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	@if ! command -v chromium >/dev/null 2>&1 || ! command -v openssl >/dev/null 2>&1; then \
+		echo "installing Debian's chromium and openssl (tablet page and TLS tests)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium openssl >/dev/null; \
 	fi
 
 demo: $(STAMP)
@@ -36,6 +37,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_gwr.py
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_pose.py
+	$(PY) bench/bench_camera.py
 
 soak: $(STAMP)
 	$(PY) bench/soak.py --minutes 10
