@@ -103,19 +103,22 @@ def decode_image(reply: Any) -> np.ndarray | None:
 
 @dataclass(frozen=True)
 class Measurement:
-    """Frames one subscription delivered at ``resolution`` in ``seconds``, and the time from the first
-    to the last: with three frames or more the rate is taken between arrivals, so the first frame's
-    latency does not count; below that, over the whole measurement."""
+    """Frames one subscription delivered at ``resolution`` in ``seconds``, and their arrival times.
+
+    With three frames or more the rate is one over the median time between arrivals: what the link
+    delivers, unmoved by the first frame's latency or by a frame held up now and then on a busy
+    machine; below that, frames over the whole measurement."""
 
     resolution: int
     frames: int
-    span_s: float
     seconds: float
+    arrivals: tuple[float, ...] = ()
 
     @property
     def fps(self) -> float:
-        if self.frames >= 3 and self.span_s > 0:
-            return (self.frames - 1) / self.span_s
+        gaps = np.diff(self.arrivals)
+        if len(gaps) >= 2 and float(np.median(gaps)) > 0:
+            return 1.0 / float(np.median(gaps))
         return self.frames / self.seconds if self.seconds > 0 else 0.0
 
 
@@ -239,8 +242,7 @@ class NaoqiCamera:
                 await self._unsubscribe()
             except (RobotError, QiCallError) as exc:
                 logger.warning("robot at %s: %s", self._link.url, exc)
-        result = Measurement(resolution, len(arrivals), arrivals[-1] - arrivals[0] if arrivals else 0.0,
-                             time.monotonic() - started)
+        result = Measurement(resolution, len(arrivals), time.monotonic() - started, tuple(arrivals))
         self.measurements.append(result)
         logger.info("camera at %s: %.1f fps (%d frames)", resolution_label(resolution), result.fps, result.frames)
         return result

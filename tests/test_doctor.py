@@ -64,7 +64,9 @@ def test_doctor_json_has_the_measured_rates_and_the_tablets_own_report(capsys, t
     for label, rate in zip(RESOLUTIONS, LINK_RATES["wifi"].values()):
         fps = float(checks[f"camera {label}"]["detail"].split(" fps")[0])
         assert fps <= min(rate, 15.0) * 1.05, (label, fps)  # never more than the Wi-Fi gives
-    assert checks["camera rate"]["detail"].startswith("kQVGA 320x240 at ")
+    usable = [label for label in RESOLUTIONS
+              if float(checks[f"camera {label}"]["detail"].split(" fps")[0]) >= 10.0]
+    assert checks["camera rate"]["detail"].startswith(f"{usable[-1]} at ")  # the largest giving 10 fps
     assert "Chrome" in checks["tablet page"]["detail"]
     assert checks["battery"] == {"check": "battery", "status": "OK", "detail": "64%", "fix": ""}
 

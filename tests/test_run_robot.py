@@ -111,3 +111,12 @@ def test_sigterm_ends_coach_run_and_leaves_no_subscription(tmp_path, replay, coa
         subscribed = dict(pepper.camera_subscribers)
     assert status == 0, log
     assert subscribes >= 1 and subscribed == {}
+
+
+def test_coach_demo_shows_the_rate_the_simulated_wifi_gives(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    report = json.loads((tmp_path / "demo" / "report.json").read_text())
+    assert report["simulated_pepper"]["link"] == "wifi" and report["camera"]["resolution"] == "kQVGA 320x240"
+    fps = report["camera"]["fps"]
+    assert f"camera kQVGA 320x240 at {fps:.1f} fps" in line and 0 < fps <= 11.0 * 1.05, line
