@@ -100,6 +100,30 @@ def test_a_wifi_drop_mid_session_leaves_one_subscription_and_none_at_the_end(tmp
     assert most == [1] and subscribed == {}
 
 
+def test_a_robot_lost_and_back_mid_session_is_left_with_no_subscription(tmp_path, replay):
+    out = _fresh_out(replay, tmp_path / "out")
+    first = SimulatedPepper().start()
+    second: list[SimulatedPepper] = []
+
+    def reboot() -> None:
+        first.stop()  # NAOqi stops: its subscriptions go with it
+        second.append(SimulatedPepper(first.port).start())
+    rebooter = threading.Timer(1.5, reboot)
+    rebooter.start()
+    try:
+        status, report = coach_run(first, replay, out)
+    finally:
+        rebooter.join()
+        first.stop()
+    try:
+        (back,) = second
+        assert report["states"][-1] == "idle" and status in (0, 1), report["errors"]
+        assert back.calls_to("ALVideoDevice", "subscribeCamera") and back.camera_subscribers == {}
+    finally:
+        for sim in second:
+            sim.stop()
+
+
 def test_sigterm_ends_coach_run_and_leaves_no_subscription(tmp_path, replay, coach_process):
     out = _fresh_out(replay, tmp_path / "out")
     with SimulatedPepper() as pepper:
