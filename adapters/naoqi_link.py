@@ -306,21 +306,29 @@ class NaoqiLink:
         """The session's proxy for ``service`` (raises QiCallError if the robot has none)."""
         proxy = self._proxies.get(service)
         if proxy is None:
+            if self.session is None:
+                raise QiCallError("not connected")
             proxy = await self.wait(self.session.service(service, _async=True), service)
             self._proxies[service] = proxy
         return proxy
 
     async def call_once(self, service: str, method: str, *args: Any) -> Any:
         """``service.method(*args)`` on the current link, no reconnection (cleanup of a link ending)."""
+        session = self.session
         proxy = await self.proxy(service)
+        if self.session is not session:  # re-made while the proxy was fetched: not this call's link
+            raise QiCallError("not connected: the link was re-made")
         return await self.wait(getattr(proxy, method)(*args, _async=True), f"{service}.{method}")
 
     async def call(self, service: str, method: str, *args: Any, retry: str = RETRY_ALWAYS) -> Any:
         """Call ``service.method(*args)`` on the robot; see the module docstring for retries."""
         for attempt in (0, 1):
-            if retry == RETRY_NEVER and not self.connected():  # it belongs to the link that was there
-                raise RobotConnectionError(f"{service}.{method}: link to robot at {self.url} lost; not sent")
-            session = await self.ensure()
+            if retry == RETRY_NEVER:  # it belongs to the link there is: never a reconnect first
+                session = self.session
+                if session is None or not session.isConnected():
+                    raise RobotConnectionError(f"{service}.{method}: link to robot at {self.url} lost; not sent")
+            else:
+                session = await self.ensure()
             try:
                 return await self.call_once(service, method, *args)
             except AttributeError:

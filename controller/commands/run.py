@@ -32,7 +32,7 @@ from adapters.naoqi import NaoqiRobot, redact_url
 from adapters.naoqi_camera import parse_resolution
 from adapters.netaddr import HEAD_TABLET_HOST
 from adapters.openpose import read_sequence
-from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH
+from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotConnectionError, RobotError
 from adapters.tablet import TabletServer
 from adapters.zenoh_config import default_config
 from behaviours.loader import load_behaviour
@@ -183,7 +183,13 @@ async def _tablet_problem(robot: NaoqiRobot, host: str) -> str | None:
     """Why the tablet cannot show the live view (said once in the log), or None when it can."""
     if not await robot.has_tablet():
         return "the robot has no ALTabletService"
-    wifi = await robot.tablet_wifi()
+    try:
+        wifi = await robot.tablet_wifi()
+    except RobotConnectionError:
+        raise
+    except RobotError as exc:  # a tablet that cannot say: try to show the page all the same
+        logger.warning("the tablet's Wi-Fi status is unknown (%s); showing the live view all the same", exc)
+        return None
     if wifi != "CONNECTED" and host != HEAD_TABLET_HOST:
         logger.warning("the tablet's Wi-Fi is %s: it cannot load the live view from %s; connect the tablet to "
                        "the robot's network (its settings), or run the coach on the robot; the session goes on "
