@@ -4,8 +4,12 @@ The pose loop and the tablet's live view both need the camera. Each asking the r
 would subscribe twice and halve the rate a Wi-Fi link gives; instead a :class:`FrameFeed` is the
 only caller of ``robot.get_frame()`` (one ``getImageRemote`` per frame): the pose loop awaits each
 new frame with :meth:`FrameFeed.next`, the live view draws the latest with :meth:`FrameFeed.latest`.
-Each frame is stamped with the time it was asked for (the best estimate of when it was taken) and
-numbered; the feed measures the rate frames arrive at.
+Each frame is stamped with the time the robot's camera took it, on the local clock: the image's
+own stamp (NAOqi's ALImage carries the robot's time) shifted by the robot-to-local clock offset
+the feed keeps, so that neither the Wi-Fi transfer nor a request queued behind the link's frame
+rate — 50-150 ms, varying frame to frame — ends up in the time between poses, which the phase
+tracker reads as the person's tempo. A robot that gives no image time gets the time the frame
+was asked for. Frames are numbered; the feed measures the rate they arrive at.
 """
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ RATE_WINDOW = 30  # frames over which the rate is measured
 
 @dataclass(frozen=True)
 class Frame:
-    """A camera frame: its number in the feed (1-based), when it was asked for (monotonic s), the image."""
+    """A camera frame: its number in the feed (1-based), when it was taken (local monotonic s), the image."""
 
     seq: int
     taken: float
@@ -48,6 +52,7 @@ class FrameFeed:
         self._last_at: float | None = None
         self._latest: Frame | None = None
         self._arrivals: deque[float] = deque(maxlen=RATE_WINDOW)
+        self._offset: float | None = None  # local minus robot clock, from the least delayed frame
         self._changed: asyncio.Condition | None = None
         self._task: asyncio.Task[None] | None = None
 
@@ -93,6 +98,16 @@ class FrameFeed:
         return {"frames": self.frames, "fps": round(self.mean_fps, 2), "errors": self.errors,
                 "last_error": self.last_error}
 
+    def _local_time(self, robot_time: float | None, asked: float, arrived: float) -> float:
+        """The local time a frame was taken at: its robot time plus the clock offset (the smallest
+        arrival-minus-robot-time seen, i.e. the least delayed frame's; never later than it arrived)."""
+        if robot_time is None:
+            return asked
+        offset = arrived - robot_time
+        if self._offset is None or offset < self._offset:
+            self._offset = offset
+        return min(robot_time + self._offset, arrived)
+
     async def _pull(self) -> None:
         assert self._changed is not None
         while True:
@@ -113,9 +128,10 @@ class FrameFeed:
                 continue
             self.frames += 1
             self._last_at = time.monotonic()
+            taken = self._local_time(self.robot.frame_time(), asked, self._last_at)
             if self._first_at is None:
                 self._first_at = self._last_at
             self._arrivals.append(self._last_at)
             async with self._changed:
-                self._latest = Frame(self.frames, asked, image)
+                self._latest = Frame(self.frames, taken, image)
                 self._changed.notify_all()

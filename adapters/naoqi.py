@@ -167,6 +167,9 @@ class NaoqiRobot(Robot):
     async def get_frame(self) -> np.ndarray | None:
         return await self.camera.frame()
 
+    def frame_time(self) -> float | None:
+        return self.camera.last_image_time
+
     async def languages(self) -> list[str]:
         """The TTS languages installed on the robot."""
         return [str(lang) for lang in await self.link.call("ALTextToSpeech", "getAvailableLanguages")]

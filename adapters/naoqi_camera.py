@@ -81,6 +81,16 @@ def to_paper_frame(image: np.ndarray, width: int = FRAME_WIDTH, height: int = FR
     return np.ascontiguousarray(image)
 
 
+def image_time(reply: Any) -> float | None:
+    """When the robot took the image of a getImageRemote reply (its clock, seconds), or None."""
+    try:
+        seconds, micros = float(reply[4]), float(reply[5])
+    except (TypeError, ValueError, IndexError):
+        return None
+    stamp = seconds + micros * 1e-6
+    return stamp if np.isfinite(stamp) and stamp > 0 else None
+
+
 def decode_image(reply: Any) -> np.ndarray | None:
     """ALVideoDevice.getImageRemote's reply -> ``(H, W, 3)`` BGR uint8, or None when it has no image.
 
@@ -136,6 +146,7 @@ class NaoqiCamera:
         self.measurements: list[Measurement] = []
         self.released_stale: list[str] = []
         self.handle: str | None = None
+        self.last_image_time: float | None = None  # the robot's time of the last frame (ALImage stamp)
         self._lock = asyncio.Lock()
         self._generation = 0  # the link's generation the handle was made on
         self._pending: asyncio.Future[str] | None = None
@@ -219,7 +230,10 @@ class NaoqiCamera:
                         raise
                     continue
                 image = decode_image(reply)
-                return None if image is None else to_paper_frame(image)
+                if image is None:
+                    return None
+                self.last_image_time = image_time(reply)
+                return to_paper_frame(image)
         raise AssertionError("unreachable")
 
     async def measure(self, resolution: int, seconds: float) -> Measurement:

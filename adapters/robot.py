@@ -205,6 +205,11 @@ class Robot(abc.ABC):
     async def get_frame(self) -> np.ndarray | None:
         """The latest top-camera frame, ``(FRAME_HEIGHT, FRAME_WIDTH, 3)`` BGR uint8, or None."""
 
+    def frame_time(self) -> float | None:
+        """When the robot's camera took the last frame :meth:`get_frame` returned, on the robot's
+        clock (seconds), when the robot says; None otherwise (the caller then stamps it itself)."""
+        return None
+
     @abc.abstractmethod
     def on_touch(self, callback: TouchCallback) -> None:
         """Call ``callback(sensor)`` on the loop whenever a head tactile sensor is pressed."""

@@ -8,6 +8,8 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Iterator
 
+import time
+
 import numpy as np
 import pytest
 
@@ -210,3 +212,30 @@ def test_camera_resolution_names(text, expected):
 def test_an_unknown_camera_resolution_names_the_choices():
     with pytest.raises(ValueError, match="auto or one of qqvga, qvga, vga, 4vga"):
         parse_resolution("hd")
+
+
+def test_frames_are_stamped_with_the_robots_image_time_on_the_local_clock(pepper, run):
+    """The pose stamps must follow when the camera took each image, not when it was asked for or
+    arrived: the link's queueing would otherwise show up as the person's tempo."""
+    robot = connected(run, pepper)
+
+    async def pull() -> list[tuple[float, float, float | None]]:
+        feed = FrameFeed(robot).start()
+        out, got = [], 0
+        for _ in range(6):
+            frame = await feed.next(got)
+            got = frame.seq
+            out.append((frame.taken, time.monotonic(), robot.frame_time()))
+        await feed.stop()
+        return out
+    frames = run(pull())
+    run(robot.close())
+    robot_times = np.array([r for _, _, r in frames])
+    taken = np.array([t for t, _, _ in frames])
+    arrived = np.array([a for _, a, _ in frames])
+    assert np.all(np.isfinite(robot_times))  # the simulated ALVideoDevice stamps its images
+    # each stamp is the robot's time plus the clock offset, which only ever shrinks (it is the least
+    # delay seen so far), and no stamp is later than its frame reached us
+    offsets = taken - robot_times
+    assert np.all(np.diff(offsets) <= 1e-9)
+    assert np.all(taken <= arrived + 1e-9)
