@@ -185,6 +185,25 @@ def body_height(pose: np.ndarray) -> float:
     return float(ys.max() - ys.min()) if ys.size >= 2 else 0.0
 
 
+def body_heights(poses: np.ndarray) -> np.ndarray:
+    """:func:`body_height` of each pose of (n, 25, 2|3): shape (n,)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    present = present_mask(poses)
+    ys = poses[..., 1]
+    top = np.where(present, ys, np.inf).min(axis=-1)
+    bottom = np.where(present, ys, -np.inf).max(axis=-1)
+    return np.where(present.sum(axis=-1) >= 2, bottom - top, 0.0)
+
+
+def body_scales(poses: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> np.ndarray:
+    """:func:`body_scale` of each pose of (n, 25, 2|3) against one trajectory's first step: (n,)."""
+    ours, theirs = body_heights(poses), body_height(expected_first)
+    if theirs <= 0:
+        return np.ones(len(ours))
+    limit = params.max_scale_change
+    return np.where(ours > 0, np.clip(ours / theirs, 1.0 - limit, 1.0 + limit), 1.0)
+
+
 def body_scale(standing: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
     """The person's standing height over the trajectory's, within ``1 ± max_scale_change``."""
     ours, theirs = body_height(standing), body_height(expected_first)
@@ -194,15 +213,17 @@ def body_scale(standing: np.ndarray, expected_first: np.ndarray, params: GWRPara
     return float(np.clip(ours / theirs, 1.0 - limit, 1.0 + limit))
 
 
-def rescale(observed: np.ndarray, scale: float) -> np.ndarray:
+def rescale(observed: np.ndarray, scale: float | np.ndarray) -> np.ndarray:
     """Poses (..., 25, 2|3) scaled by ``1 / scale`` about their feet: the trajectory's pixels.
 
     A person standing 10 % closer than the trajectory's body is 10 % larger in the image; every
-    error would grow with their distance from the feet. Confidences are kept.
+    error would grow with their distance from the feet. Confidences are kept. ``scale`` is one
+    number, or one per pose (the poses' leading shape).
     """
     observed = np.asarray(observed, dtype=np.float64)
-    if scale == 1.0:
+    if np.ndim(scale) == 0 and scale == 1.0:
         return observed
+    scale = np.asarray(scale, dtype=np.float64)[..., None, None]
     out = observed.copy()
     present = present_mask(observed)
     w = _anchor_weights(present.reshape(-1, N_JOINTS).astype(np.float64)).reshape(present.shape)

@@ -103,3 +103,13 @@ class PartObserver:
         count = seen @ MEMBERS
         moved = (norm * seen) @ MEMBERS / np.maximum(count, 1)
         return disp, seen, np.minimum(moved / self.part_range, 1.0)
+
+    def displacements(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`displacement` of every pose of (n, 25, 3) at once (offline alignment)."""
+        kp = np.asarray(keypoints, dtype=np.float64)
+        disp = part_displacement(kp, self.standing) / self.scale
+        seen = ~np.isnan(disp[..., 0])
+        disp = np.where(seen[..., None], disp, 0.0)
+        norm = np.sqrt(np.einsum("njc,njc->nj", disp, disp))
+        moved = (norm * seen) @ MEMBERS / np.maximum(seen @ MEMBERS, 1)
+        return disp, seen, np.minimum(moved / self.part_range, 1.0)

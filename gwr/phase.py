@@ -183,6 +183,21 @@ class PhaseReference:
         per_joint = (weight / (np.maximum(count, 1) * total))[PART] * seen  # (J,): part weight over its joints
         return err @ per_joint
 
+    def costs(self, displacement: np.ndarray, seen: np.ndarray, departure: np.ndarray,
+              chunk: int = 64) -> np.ndarray:
+        """:meth:`cost` of many frames (n, J, 2), (n, J), (n, P) at every state: (n, n_states)."""
+        p = self.params
+        count = seen @ MEMBERS  # (n, P)
+        weight = np.where((count > 0) & self.informative, np.maximum(departure, p.weight_floor), 0.0)
+        total = weight.sum(axis=1, keepdims=True)
+        per_joint = (weight / (np.maximum(count, 1) * np.where(total > 0, total, 1.0)))[:, PART] * seen  # (n, J)
+        out = np.empty((len(displacement), self.n_states))
+        for a in range(0, len(displacement), chunk):
+            diff = self.displacement[None] - displacement[a:a + chunk, None]  # (c, S, J, 2)
+            err = np.minimum(np.sqrt(np.einsum("nsjc,nsjc->nsj", diff, diff)), p.cap_px)
+            out[a:a + chunk] = np.einsum("nsj,nj->ns", err, per_joint[a:a + chunk])
+        return out
+
 
 @dataclass
 class PhaseUpdate:
@@ -304,8 +319,7 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     n = len(kp)
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
-    observer = PartObserver(standing, scale, ref.part_range)
-    costs = np.stack([ref.cost(*observer.displacement(k)) for k in kp])
+    costs = ref.costs(*PartObserver(standing, scale, ref.part_range).displacements(kp))
     path = _viterbi(ref, costs, t, ref._start_region)
     phase = ref.states[path]
     counter = RepCounter(ref)

@@ -20,6 +20,7 @@ import numpy as np
 from gwr.body25 import JOINTS
 from gwr.feedback import (
     body_scale,
+    body_scales,
     joint_errors,
     joint_thresholds,
     mean_error,
@@ -187,7 +188,7 @@ def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: s
 def unlike_standing(poses: np.ndarray, standing_like: np.ndarray, params: GWRParams) -> np.ndarray:
     """Mean joint error (n,) of poses (n, 25, 3) from a standing pose, each scaled to its height."""
     like = np.broadcast_to(np.asarray(standing_like, dtype=np.float64)[:, :2], poses.shape[:-1] + (2,))
-    scaled = np.stack([rescale(w, body_scale(w, standing_like, params)) for w in poses])
+    scaled = rescale(poses, body_scales(poses, standing_like, params))
     return np.nan_to_num(mean_error(joint_errors(scaled, like, params)), nan=np.inf)
 
 

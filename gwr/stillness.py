@@ -99,22 +99,48 @@ class StillnessGate:
         return self.speed < self.px_per_frame
 
 
+def window_speeds(keypoints: np.ndarray, stamps: np.ndarray | None = None,
+                  frames: int = STILL_FRAMES) -> np.ndarray:
+    """:func:`joint_speed` of every window of ``frames`` + 1 consecutive frames of a recording
+    (n, 25, 3), vectorised: shape (n - frames,), window ``i`` ending on frame ``i + frames``."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    k = frames + 1
+    n = len(kp)
+    if n < k or k < 2:
+        return np.full(max(n - frames, 0), np.inf)
+    t = np.arange(n, dtype=np.float64)
+    if stamps is not None:
+        s = np.asarray(stamps, dtype=np.float64) * REFERENCE_FPS
+        if s.shape == t.shape and np.all(np.isfinite(s)) and np.all(np.diff(s) > 0):
+            t = s
+    tw = np.lib.stride_tricks.sliding_window_view(t, k)  # (m, k)
+    tw = tw - tw.mean(axis=1, keepdims=True)
+    xy = np.lib.stride_tricks.sliding_window_view(kp[..., :2], k, axis=0)  # (m, 25, 2, k)
+    velocity = np.einsum("mk,mjck->mjc", tw, xy) / np.einsum("mk,mk->m", tw, tw)[:, None, None]
+    present = np.lib.stride_tricks.sliding_window_view(kp[..., 2] > 0, k, axis=0).all(axis=-1)  # (m, 25)
+    speed = np.linalg.norm(velocity, axis=-1)
+    count = present.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (speed * present).sum(axis=1) / np.maximum(count, 1), np.inf)
+
+
 def still_windows(keypoints: np.ndarray, stamps: np.ndarray | None = None, usable: np.ndarray | None = None,
                   frames: int = STILL_FRAMES, px_per_frame: float = STILL_PX_PER_FRAME) -> list[tuple[int, np.ndarray]]:
     """Every run of still frames in a recording (n, 25, 3): (index of the frame that completed its
-    first window, standing pose of that window), in order. ``usable`` (n,) marks the frames with a
-    person in view (default: all)."""
-    gate = StillnessGate(frames, px_per_frame)
+    first window, standing pose of that window), in order, as :class:`StillnessGate` fed frame by
+    frame would find them. ``usable`` (n,) marks the frames with a person in view (default: all)."""
     kp = np.asarray(keypoints, dtype=np.float64)
-    out: list[tuple[int, np.ndarray]] = []
-    was_still = False
-    for i in range(len(kp)):
-        ok = True if usable is None else bool(usable[i])
-        still = gate.update(kp[i] if ok else None, None if stamps is None else float(stamps[i]))
-        if still and not was_still:
-            out.append((i, standing_pose(gate.window)))
-        was_still = still
-    return out
+    n, k = len(kp), frames + 1
+    ok = np.ones(n, bool) if usable is None else np.asarray(usable, bool)
+    if frames == 0:
+        still = ok.copy()
+    else:
+        speeds = window_speeds(kp, stamps, frames)
+        whole = np.lib.stride_tricks.sliding_window_view(ok, k).all(axis=1) if n >= k else np.zeros(0, bool)
+        still = np.zeros(n, bool)
+        still[frames:] = (speeds < px_per_frame) & whole
+    starts = np.flatnonzero(still & ~np.concatenate(([False], still[:-1])))
+    return [(int(i), standing_pose(kp[i - frames:i + 1])) for i in starts]
 
 
 def still_mask(keypoints: np.ndarray, stamps: np.ndarray | None = None, frames: int = STILL_FRAMES,
@@ -123,8 +149,6 @@ def still_mask(keypoints: np.ndarray, stamps: np.ndarray | None = None, frames: 
     kp = np.asarray(keypoints, dtype=np.float64)
     n, k = len(kp), frames + 1
     out = np.zeros(n, bool)
-    for i in range(max(n - k + 1, 0)):
-        window_stamps = None if stamps is None else np.asarray(stamps)[i:i + k]
-        if joint_speed(kp[i:i + k], window_stamps) < px_per_frame:
-            out[i:i + k] = True
+    for i in np.flatnonzero(window_speeds(kp, stamps, frames) < px_per_frame):
+        out[i:i + k] = True
     return out
