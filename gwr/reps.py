@@ -2,7 +2,8 @@
 
 A rep starts when the phase passes the trajectory's ``start_step`` (``leave_fraction`` of its
 excursion from standing) and is done when it passes ``return_step`` (within
-``return_fraction`` of its end pose) — or comes back to the start from past ``finish_step``; its
+``return_fraction`` of its end pose) — or comes back to the start from past ``peak_step``, the
+deepest point (the way up near standing looks like the way down near it); its
 frames are those past ``leave_step``. Tempo is the expert's time between the two
 ``leave_fraction`` crossings (``duration_s``) over this rep's, crossing times interpolated
 between frames: 1.0 the expert's speed, 2.0 twice as fast.
@@ -58,7 +59,8 @@ class RepCounter:
         if self._prev is not None and self._prev[0] >= ref.return_step and phase < self._prev[0]:
             self._prev = (0.0, self._prev[1])  # wrapped to the start: the next rep begins from standing
         if self.in_rep and phase <= ref.leave_step:
-            if self._prev is not None and self._prev[0] >= ref.finish_step:  # back at the start from the way up
+            if self._prev is not None and self._prev[0] >= getattr(ref, "peak_step", ref.finish_step):
+                # back at standing from past the bottom: the way up near standing looks like the start
                 finished = self._finish(*self._prev, frame - 1)
             else:
                 self.in_rep, aborted = False, True

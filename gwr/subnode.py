@@ -302,7 +302,8 @@ class SubnodeGWR(GrowingNetwork):
         """
         check_user_id(user)
         traj = self._trajectory(exercise)
-        rec = prepare(as_poses(np.asarray(X_baseline, dtype=np.float64), "baseline"), stamps, fps, "baseline",
+        as_poses(X_baseline, "baseline")  # shape, length and finiteness, with messages naming it
+        rec = prepare(X_baseline, stamps, fps, "baseline",
                       standing_like=self.reference_poses(exercise)[0], params=self.params_)
         chosen = self.select(rec.window, exercise)  # Algorithm 2 lines 1-2
         needed, reason = learning_needed(chosen, self.params_, self.learning_trigger)
@@ -313,7 +314,10 @@ class SubnodeGWR(GrowingNetwork):
             scale = body_scale(rec.standing, parent[0], self.params_)
             alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
             rep = best_rep(alignment)
-            poses = steps_from_rep(alignment, rep, rec.keypoints, rec.times, rec.standing, parent, scale)
+            # subnodes are whole poses: a joint the estimator missed for a few frames is filled in time
+            complete = fill_missing(rec.keypoints, times=rec.times)
+            poses = steps_from_rep(alignment, rep, complete, rec.times, fill_missing(rec.standing[None])[0], parent,
+                                   scale)
             self.subnodes_[exercise][user] = SubnodeSet(
                 user=user, exercise=exercise, weights=self.to_features(poses),
                 contexts=self.contexts_[traj].copy())

@@ -98,6 +98,15 @@ def test_a_baseline_with_a_lead_in_another_tempo_or_two_reps_maps_step_to_step(m
     assert np.median(err) < 1.0 and np.percentile(err, 99) < 4.0
 
 
+def test_a_joint_the_estimator_missed_in_some_baseline_frames_is_filled_not_taken_as_zero(model: SubnodeGWR) -> None:
+    B = squat(SHORT).copy()
+    wrist = INDEX["LWrist"]
+    B[[0, 30, 31, 32, 60], wrist] = 0.0  # not detected: x = y = c = 0
+    model.learn_user("u04", B, force=True)
+    err = np.linalg.norm(model.user_poses("u04")[:, wrist] - squat(SHORT)[:, wrist, :2], axis=-1)
+    assert err.max() < 5.0  # never pulled towards the image's corner
+
+
 def test_a_baseline_without_a_complete_rep_is_refused(model: SubnodeGWR) -> None:
     with pytest.raises(ValueError, match="no complete rep"):
         model.learn_user("u04", squat(SHORT)[:50], force=True)  # stops at the bottom of the squat
