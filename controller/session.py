@@ -134,15 +134,18 @@ class SessionRecord:
 
 def rep_verdict(event: Mapping[str, Any], index: int, issue_fraction: float) -> RepRecord:
     """One ``rep_done`` event as the session judges it: the joints red in at least
-    ``issue_fraction`` of the rep's frames and their groups are its issues; the dominant issue is
-    the service's (one rule, :mod:`gwr.verdict`), and always one of the issues."""
+    ``issue_fraction`` of the rep's frames and their groups are its issues (how persistent an issue
+    must be for Pepper to speak of it, the designer's choice); the dominant issue is the service's
+    (one rule, :mod:`gwr.verdict`) when it is one of them, or the rep's tempo."""
     joints = event.get("joints") or {}
     red_fraction = {name: float(j.get("red_fraction") or 0.0) for name, j in joints.items() if isinstance(j, Mapping)}
     flagged = [name for name in INDEX if red_fraction.get(name, 0.0) >= issue_fraction]
     issues = [g for g in GROUPS if any(j in flagged for j in GROUPS[g])]
     dominant = event.get("dominant_issue")
-    if dominant is not None and dominant not in issues:
-        issues.append(dominant)
+    if dominant == "tempo":
+        issues.append("tempo")
+    elif dominant not in issues:
+        dominant = None
     joint_error = {name: float(j["mean_error_px"]) for name, j in joints.items()
                    if isinstance(j, Mapping) and _number(j.get("mean_error_px"))}
     errors = list(joint_error.values())

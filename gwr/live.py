@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
-from gwr.filters import OneEuroFilter, pooled_noise_floor
+from gwr.filters import OneEuroFilter, pooled_noise_floor, smooth_sequence
 from gwr.params import GWRParams
 from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, refine
-from gwr.scoring import frame_errors
+from gwr.scoring import frame_errors, timing_tolerance
 from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
 from gwr.verdict import rep_summary
@@ -68,7 +68,7 @@ class RobotState:
     thresholds: np.ndarray | None = None  # (25,) red threshold per joint
     noise_frames: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))
     noise_runs: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # run id of each
-    rep: list[tuple[np.ndarray, float, float, float]] = field(default_factory=list)  # filtered pose, clock, phase, stamp
+    rep: list[tuple[np.ndarray, float, float, float]] = field(default_factory=list)  # pose as received, clock, phase, stamp
     rep_frame: int = 0  # frames since the rep in progress started
     recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
@@ -148,28 +148,33 @@ class RobotState:
             self.noise_runs.append(self._run)
         return update
 
-    def rep_so_far(self, filtered: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
-        """Keep a frame of the rep in progress (or the frame that completes it); in pose order."""
+    def rep_so_far(self, raw: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
+        """Keep a frame of the rep in progress (or the frame that completes it), as received; in pose
+        order."""
         if update.started:
             self.rep, self.rep_frame = [], 0
         if update.in_rep or update.finished:
-            self.rep.append((filtered, update.clock, update.phase, stamp))
+            self.rep.append((raw, update.clock, update.phase, stamp))
             self.rep_frame += 1
 
     def rep_verdict(self, params: GWRParams, tempo: float) -> dict[str, Any]:
         """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
 
         Live, each frame's phase is the forward filter's, which lags the person by a frame or two
-        where they start to move; the rep, once done, is seen whole: its frames are aligned by the
-        Viterbi path within a few steps of the live phases (:func:`gwr.phase.refine`) and scored
-        there, so what Pepper says about a rep does not depend on the live filter's lag.
+        where they start to move, and its keypoints the causal 1-euro filter's, which lag a moving
+        wrist by some 30 ms (5 px at the speed of the arm raise) behind the subnodes, learnt from a
+        zero-phase smoothed baseline. The rep, once done, is seen whole as a recording is: its
+        poses smoothed forwards and backwards, its frames aligned by the Viterbi path within a
+        few steps of the live phases (:func:`gwr.phase.refine`) and scored there, so what Pepper
+        says about a rep depends on neither lag.
         """
-        frames = np.stack([f for f, _, _, _ in self.rep])
         clock = np.array([c for _, c, _, _ in self.rep])
+        frames = smooth_sequence(np.stack([f for f, _, _, _ in self.rep]), clock)
         live = np.array([p for _, _, p, _ in self.rep])
         followed = self.followed
         phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
-        errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale)
+        errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale,
+                              tolerance=timing_tolerance(clock, params, followed.reference.fps))
         red = red_joints(errors, params, self.thresholds)
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),

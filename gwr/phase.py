@@ -212,6 +212,7 @@ class PhaseUpdate:
     tempo: float  # the last finished rep's tempo (0 before the first)
     rep: RepSpan | None = None  # the rep this frame finished
     clock: float = 0.0  # the tracker's time of this frame, seconds (the stamps where they advance)
+    dt: float = 0.0  # seconds since the tracker's previous frame
 
 
 class PhaseTracker:
@@ -276,7 +277,7 @@ class PhaseTracker:
         self.phase = phase
         started, finished, aborted = self.counter.update(phase, self.clock, self.frame)
         return PhaseUpdate(phase, self.counter.in_rep, started, finished, aborted, self.counter.reps,
-                           self.counter.tempo, self.counter.spans[-1] if finished else None, self.clock)
+                           self.counter.tempo, self.counter.spans[-1] if finished else None, self.clock, dt)
 
 
 def _predict(belief: np.ndarray, ref: PhaseReference, band: int) -> np.ndarray:

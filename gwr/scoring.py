@@ -42,17 +42,35 @@ logger = logging.getLogger(__name__)
 Scorer = Callable[..., np.ndarray]
 
 
-def candidate_phases(phase: np.ndarray, tolerance: float) -> np.ndarray:
-    """The phases (3, n) each frame is compared at: its own and ``tolerance`` steps either side."""
+def candidate_phases(phase: np.ndarray, tolerance: float | np.ndarray) -> np.ndarray:
+    """The phases (3, n) each frame is compared at: its own and ``tolerance`` steps either side
+    (one number, or one per frame)."""
     phase = np.asarray(phase, dtype=np.float64)
-    return np.stack([phase - tolerance, phase, phase + tolerance]) if tolerance > 0 else phase[None]
+    tol = np.broadcast_to(np.asarray(tolerance, dtype=np.float64), phase.shape)
+    return np.stack([phase - tol, phase, phase + tol]) if np.any(tol > 0) else phase[None]
+
+
+def timing_tolerance(times: np.ndarray, params: GWRParams, fps: float) -> np.ndarray:
+    """Per frame (n,), in trajectory steps: ``timing_tolerance_steps``, or half the time to the
+    nearer neighbouring frame when that is longer. A camera delivering 8 frames a second places a
+    frame along the trajectory to within half its 125 ms, some 2 steps of a 30 fps trajectory,
+    where a wrist rising moves 4-5 px a step."""
+    t = np.asarray(times, dtype=np.float64)
+    if len(t) < 2:
+        return np.full(len(t), params.timing_tolerance_steps)
+    gaps = np.diff(t)
+    gaps = np.where((gaps > 0) & (gaps <= 1.0), gaps, 1.0 / fps)
+    nearer = np.minimum(np.concatenate((gaps[:1], gaps)), np.concatenate((gaps, gaps[-1:])))
+    return np.maximum(params.timing_tolerance_steps, 0.5 * nearer * fps)
 
 
 def frame_errors(observed: np.ndarray, expected: np.ndarray, phase: np.ndarray, params: GWRParams,
-                 roll: float, scale: float, scorer: Scorer = joint_errors) -> np.ndarray:
+                 roll: float, scale: float, scorer: Scorer = joint_errors,
+                 tolerance: float | np.ndarray | None = None) -> np.ndarray:
     """Per-joint ``d_pose`` (n, 25) of frames (n, 25, 3) against trajectory ``expected`` (T, 25, 2)
-    at their ``phase`` (n,): the least over the timing tolerance, in the trajectory's pixels."""
-    phases = candidate_phases(phase, params.timing_tolerance_steps)
+    at their ``phase`` (n,): the least over the timing ``tolerance`` (steps, per frame; default
+    ``timing_tolerance_steps``), in the trajectory's pixels."""
+    phases = candidate_phases(phase, params.timing_tolerance_steps if tolerance is None else tolerance)
     obs = rescale(observed, scale)
     k, n = phases.shape
     errors = scorer(np.tile(obs, (k, 1, 1)), interpolate(expected, phases.reshape(-1)), params, roll=roll)
@@ -219,7 +237,8 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
     ref = PhaseReference(expected, fps=model.exercise_fps(exercise))
     alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
     roll = sequence_roll(rec.standing, expected[0], params)
-    errors = frame_errors(rec.keypoints, expected, alignment.phase, params, roll, scale)
+    errors = frame_errors(rec.keypoints, expected, alignment.phase, params, roll, scale,
+                          tolerance=timing_tolerance(rec.times, params, ref.fps))
     thresholds = joint_thresholds(params, _noise(rec, alignment))
     red = red_joints(errors, params, thresholds) & rec.usable[:, None]
     reps = []

@@ -148,6 +148,7 @@ class _Frame:
     user: str | None = None  # whose subnodes are followed (None: the parent's)
     update: PhaseUpdate | None = None  # None: nothing selected yet
     reps: int = 0  # the robot's reps when this pose was tracked
+    tolerance: float = 0.0  # timing tolerance, trajectory steps (gwr.scoring.timing_tolerance)
 
 
 class FeedbackService:
@@ -382,6 +383,8 @@ class FeedbackService:
         if is_usable:
             frame.update = st.track(st.tracker, filtered, pose.stamp, still, self.params)
             frame.phase = frame.update.phase
+            # causally only the time since the last frame is known: half of it, as a whole rep uses
+            frame.tolerance = 0.5 * frame.update.dt * st.followed.reference.fps
         else:
             frame.phase = st.tracker.phase
         frame.reps = st.reps
@@ -425,7 +428,7 @@ class FeedbackService:
         active = [f for f in frames if f.expected is not None]
         if not active:
             return
-        tol = self.params.timing_tolerance_steps
+        tol = np.maximum(self.params.timing_tolerance_steps, [f.tolerance for f in active])
         phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
         k, n = phases.shape
         obs = np.stack([rescale(f.keypoints, f.scale) for f in active])
@@ -482,7 +485,7 @@ class FeedbackService:
         st.stats["feedback_out"] += 1
         if u is None:
             return
-        st.rep_so_far(f.keypoints, f.pose.stamp, u)
+        st.rep_so_far(f.raw, f.pose.stamp, u)
         if u.finished and u.rep is not None:
             st.stats["reps"] = f.reps
             self._emit(st, "rep_done", {"rep": f.reps, "user": f.user, "exercise": st.exercise,

@@ -403,3 +403,14 @@ def test_every_direction_of_the_service_has_a_phrase_in_each_language() -> None:
         key = "move_" + d.replace(" ", "_")
         for language in ("en", "de"):  # ... and Pepper can put it in words
             assert behaviour.phrases[key].texts[language], (key, language)
+
+
+def test_the_services_dominant_issue_is_spoken_only_when_it_is_persistent_enough_or_the_tempo():
+    joints = {name: {"mean_error_px": 1.0, "red_fraction": 0.0} for name in JOINTS}
+    joints["RWrist"] = {"mean_error_px": 4.0, "red_fraction": 0.15}  # red in 15 % of the frames
+    brief = rep_verdict({"joints": joints, "dominant_issue": "arms", "tempo": 1.0}, 1, issue_fraction=0.3)
+    assert brief.flagged == [] and brief.issues == [] and brief.dominant is None
+    lasting = rep_verdict({"joints": joints, "dominant_issue": "arms", "tempo": 1.0}, 1, issue_fraction=0.1)
+    assert lasting.issues == ["arms"] and lasting.dominant == "arms"
+    fast = rep_verdict({"joints": joints, "dominant_issue": "tempo", "tempo": 1.7}, 1, issue_fraction=0.3)
+    assert fast.issues == ["tempo"] and fast.dominant == "tempo"
