@@ -14,7 +14,7 @@ from gwr.clock import utc_now
 from gwr.enrolment import best_rep, steps_from_rep
 from gwr.feedback import body_scale, joint_errors, mean_error, rescale
 from gwr.filters import smooth_sequence
-from gwr.network import GrowingNetwork, as_poses
+from gwr.network import NO_EDGE, GrowingNetwork, as_poses
 from gwr.params import GWRParams
 from gwr.phase import PhaseReference, align
 from gwr.poses import fill_missing
@@ -28,6 +28,7 @@ SELECTIONS = ("first_frame", "user", "window")
 TRIGGERS = ("mean", "any_joint")
 DEFAULT_FPS = 30.0  # also the frame rate of an exercise loaded from a file that did not store it
 MAX_FPS = 1000.0
+ROOM_PER_FRAME = 2  # free node slots made per frame of a further exercise (one rep grows ~1.5 nodes a frame)
 
 
 def check_user_id(user: str) -> str:
@@ -177,7 +178,8 @@ class SubnodeGWR(GrowingNetwork):
         """Learn a further exercise on the same network without moving the earlier ones.
 
         The nodes of stored trajectories are frozen (no weight updates) and pinned (never pruned),
-        so earlier exercises replay exactly as before; new nodes grow for the new movement. Users'
+        so earlier exercises replay exactly as before; new nodes grow for the new movement, in
+        room made for them (:meth:`_make_room`) when the node arrays are nearly full. Users'
         subnodes of the earlier exercises are kept; users enrol in the new one on their own.
         """
         self._check_fitted()
@@ -187,9 +189,47 @@ class SubnodeGWR(GrowingNetwork):
             raise ValueError(f"exercise {exercise!r} is already learned")
         self.frozen_ |= self.pinned_
         F = self.to_features(as_poses(self._prepared(X, fps)))
+        self._make_room(ROOM_PER_FRAME * len(F))
         self.last_epoch_bmus_ = np.array(self._train(F, self.params_.n_epochs), dtype=np.int64)
         self._store_exercise(exercise, fps)
         return self
+
+    def remove_exercise(self, exercise: str) -> list[str]:
+        """Forget ``exercise``: its trajectory and its users' subnodes (their ids are returned).
+
+        Its nodes stay, no longer pinned nor frozen unless another exercise's trajectory uses
+        them, so a new recording of the exercise can reuse or prune them; the other exercises
+        and their users are untouched.
+        """
+        self._trajectory(exercise)
+        users = sorted(self.subnodes_.pop(exercise, {}))
+        del self.trajectories_[exercise]
+        self.fps_.pop(exercise, None)
+        self.pinned_[:] = False
+        for traj in self.trajectories_.values():
+            self.pinned_[traj] = True
+        self.frozen_ &= self.pinned_
+        return users
+
+    def _make_room(self, free: int) -> None:
+        """Grow the node arrays (and ``params_.max_nodes``) so that ``free`` more nodes fit; node ids,
+        weights and edges are kept, so stored trajectories and subnodes are untouched."""
+        cap = self.params_.max_nodes
+        need = self.n_nodes_ + int(free)
+        if need <= cap:
+            return
+        pad = need - cap
+        self._nodes = np.concatenate((self._nodes, np.zeros((pad,) + self._nodes.shape[1:])))
+        self.habituation_ = np.concatenate((self.habituation_, np.ones(pad)))
+        self.alive_ = np.concatenate((self.alive_, np.zeros(pad, bool)))
+        self.pinned_ = np.concatenate((self.pinned_, np.zeros(pad, bool)))
+        self.frozen_ = np.concatenate((self.frozen_, np.zeros(pad, bool)))
+        edges = np.full((need, need), NO_EDGE, dtype=self.edges_.dtype)
+        edges[:cap, :cap] = self.edges_
+        self.edges_ = edges
+        self.params_ = self.params_.with_(max_nodes=need)
+        self._derive()
+        logger.info("room made for %d more nodes: max_nodes %d -> %d", free, cap, need)
 
     @staticmethod
     def _prepared(X: Any, fps: float) -> np.ndarray:

@@ -27,12 +27,12 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
-import cv2
 import numpy as np
 import qi
 
 from adapters.naoqi_link import quiet_qi_logs
 from adapters.robot import grey_frame
+from adapters.video import fit_frame
 from sim.naoqi_services import (
     AUTONOMOUS_ABILITIES,
     COMMON_SERVICES,
@@ -84,18 +84,6 @@ class Refusal(NamedTuple):
     call: str
     args: tuple[Any, ...]
     reason: str
-
-
-def fit_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Scale ``frame`` to fit ``width`` x ``height`` keeping its aspect, centred on black bars."""
-    h, w = frame.shape[:2]
-    scale = min(width / w, height / h)
-    new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
-    resized = cv2.resize(frame, (new_w, new_h), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-    out = np.zeros((height, width, 3), dtype=np.uint8)
-    top, left = (height - new_h) // 2, (width - new_w) // 2
-    out[top:top + new_h, left:left + new_w] = resized
-    return out
 
 
 def _link_rates(link: str | Mapping[int, float]) -> dict[int, float]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from adapters.openpose import read_sequence
+from controller.models import coaching_model
 from gwr.params import GWRParams
 from gwr.store import save_model
 from gwr.subnode import DEFAULT_FPS, SubnodeGWR, check_exercise, check_fps
@@ -46,8 +47,7 @@ def reference_performance(directory: Path | None) -> np.ndarray:
 def train_model(reference: np.ndarray, params: GWRParams, exercise: str = "squat",
                 seed: int | None = 0, fps: float = DEFAULT_FPS) -> SubnodeGWR:
     """A Subnode-GWR with the service's choices (user selection, any-joint trigger) fitted on ``reference``."""
-    return SubnodeGWR(params, random_state=seed, selection="user",
-                      learning_trigger="any_joint").fit(reference, exercise, fps=fps)
+    return coaching_model(params, seed).fit(reference, exercise, fps=fps)
 
 
 def run(args: argparse.Namespace) -> int:
