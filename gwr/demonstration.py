@@ -64,8 +64,8 @@ class DemonstrationParams:
     max_gap_s: float = 0.3
     hold_s: float = 0.3
     hold_share: float = 0.01  # of body height: a pose held over hold_s stays this close to its median
-    warn_px: float = 8.0
-    max_px: float = 20.0
+    warn_px: float = 10.0  # 2 d_t,pose: a joint the coach would flag in one rep against the other
+    max_px: float = 20.0  # 4 d_t,pose: not one exercise (a head bent, a trunk tilted, knees not bent)
 
     def check(self) -> "DemonstrationParams":
         for name in ("standing_share", "min_depth_share", "min_excursion_share", "return_fraction", "hold_share"):
@@ -337,14 +337,14 @@ def at_steps(path: np.ndarray, other: np.ndarray, n_steps: int) -> np.ndarray:
 
 def spread(reference: np.ndarray, other: np.ndarray, gwr: GWRParams) -> tuple[np.ndarray, np.ndarray]:
     """Per-joint spread (25,) px of rep ``other`` (n, 25, 3) from rep ``reference`` (m, 25, 3)
-    (module docstring), and ``other``'s poses (m, 25, 2) at the reference's steps."""
+    (module docstring), and the DTW path that matched them (:func:`dtw_path`)."""
     path = dtw_path(part_displacement(reference, reference[0]), part_displacement(other, other[0]))
     steps = at_steps(path, other[..., :2], len(reference))
     observed = np.concatenate((steps, np.ones(steps.shape[:-1] + (1,))), axis=-1)
     errors = joint_errors(observed, reference[..., :2], gwr)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanquantile(errors, 1.0 - FLAG_FRACTION, axis=0), steps
+        return np.nanquantile(errors, 1.0 - FLAG_FRACTION, axis=0), path
 
 
 def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = None, name: str = "demonstration",
@@ -375,22 +375,25 @@ def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = Non
         raise NoRepError(f"{name}: no complete rep found (the person must leave standing, go through the exercise "
                          "and come back to standing while in view)")
     _add_margins(reps, rec.times, rec.usable, p.margin_s)
-    filled = fill_missing(rec.keypoints)
-    segments = [filled[r.start_frame:r.end_frame + 1] for r in reps]
+    smooth, filled = fill_missing(rec.keypoints), fill_missing(raw)
+    segments = [smooth[r.start_frame:r.end_frame + 1] for r in reps]
     n = len(reps)
     spreads = np.zeros((n, n, N_JOINTS))
-    followed: dict[tuple[int, int], np.ndarray] = {}
+    paths: dict[tuple[int, int], np.ndarray] = {}
     for i in range(n):
         for j in range(n):
             if i != j:
-                spreads[i, j], followed[i, j] = spread(segments[i], segments[j], g)
+                spreads[i, j], paths[i, j] = spread(segments[i], segments[j], g)
     if trajectory is not None:
         reference = alignment.reps.index(best_rep(alignment))
     else:  # the medoid: least mean spread to the others
         mismatch = [float(np.mean([np.nanmean(spreads[i, j]) for j in range(n) if j != i])) if n > 1 else 0.0
                     for i in range(n)]
         reference = int(np.argmin(mismatch))
-    aligned = np.stack([segments[j][..., :2] if j == reference else followed[reference, j] for j in range(n)])
+    ref = reps[reference]
+    aligned = np.stack([filled[ref.start_frame:ref.end_frame + 1, :, :2] if j == reference else
+                        at_steps(paths[reference, j], filled[reps[j].start_frame:reps[j].end_frame + 1, :, :2],
+                                 ref.end_frame - ref.start_frame + 1) for j in range(n)])
     demo = Demonstration(raw, rec, float(fps), e, reps, reference, spreads[reference], aligned,
                          by_tracker=trajectory is not None, shallow=shallow)
     logger.info("%s: %d rep(s) %s; reference rep %d (frames %d-%d); consistency %s px", name, n,

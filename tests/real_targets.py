@@ -12,7 +12,9 @@ Targets (from the issues), and the clips they use:
   real faster rep by the same person, so the faster rep is DERIVED (every second frame of rep 2);
 - a multi-rep video is counted right: all its complete reps, one fewer when rep 1 is the
   reference (the issue's "3-rep home video gives 3 reps" needs a 3-rep clip, which we lack);
-- ``coach record`` finds the reps of a home video and 1 rep in a 1-rep gym video;
+- ``coach record`` finds the reps of a home video and 1 rep in a 1-rep gym video (the issue's
+  "3 squats and walking off" needs a clip with both, which we lack: ``tests/test_record_video.py``
+  renders one);
 - a visible forward lean flags the torso or the hips (no clip shows one: reported as no data).
 """
 from __future__ import annotations
@@ -145,6 +147,7 @@ def check_reps_counted(clip: str = HOME) -> Result:
 
 
 def _record(clip: Clip) -> Result:
+    """``coach record --from VIDEO --json`` on a clip's video: the reps it finds beside the annotated ones."""
     name = f"coach record finds {len(clip.reps)} rep(s) ({clip.name})"
     with tempfile.TemporaryDirectory() as tmp:
         status, printed = _coach("record", "--exercise", "squat", "--from", clip.video,
@@ -152,10 +155,15 @@ def _record(clip: Clip) -> Result:
     if status != 0:
         return Result(name, "fail", f"exit {status}: {printed.strip().splitlines()[-1] if printed.strip() else ''}")
     try:
-        found = json.loads(printed[printed.index("{"):])["reps_found"]
+        result = json.loads(printed[printed.index("{"):printed.rindex("}") + 1])
+        found = result["reps_found"]
     except (ValueError, KeyError) as exc:
         return Result(name, "fail", f"no reps_found in the output ({exc})")
-    return Result(name, "pass" if found == len(clip.reps) else "fail", f"reps_found {found}", {"reps_found": found})
+    spans = [(r["start_frame"], r["end_frame"]) for r in result.get("reps", [])]
+    return Result(name, "pass" if found == len(clip.reps) else "fail",
+                  f"reps_found {found} {spans}, annotated {[(r.start, r.end) for r in clip.reps]}; "
+                  f"consistency {result.get('consistency_px')} px",
+                  {"reps_found": found, "spans": spans, "result": result})
 
 
 def check_record_home_video() -> Result:

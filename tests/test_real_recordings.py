@@ -4,9 +4,8 @@ The data checks hold the annotations to the frames (each rep goes from standing 
 nothing between the reps looks like a rep), the keypoints to the video (``coach pose`` on the
 shipped video gives the shipped keypoints) and every clip to a recorded source and licence.
 
-The current ``coach feedback`` is run on the clips and its verdicts printed (``pytest -s``); only
-that it runs and answers in its schema is asserted. The issue's targets on these clips are in
-``tests/real_targets.py`` and stay out of the suite until they pass.
+The current ``coach feedback`` and ``coach record`` are run on the clips; the issues' targets
+(``tests/real_targets.py``) that the clips can check are asserted here.
 """
 from __future__ import annotations
 
@@ -25,7 +24,7 @@ from controller.cli import main
 from gwr.body25 import JOINTS, N_JOINTS
 from tests import real_targets
 from tests.real_data import ROOT, clip_names, every_other_frame, load
-from tests.real_targets import LEAD_IN, feedback
+from tests.real_targets import GYM_1REP, HOME, LEAD_IN, feedback
 
 CLIPS = clip_names()
 LICENCE_WORDS = {"public-domain-us-gov": "public domain", "CC-BY-3.0": "Creative Commons Attribution 3.0"}
@@ -211,3 +210,17 @@ def test_the_scored_rep_is_the_reference_rep_itself_frame_for_frame() -> None:
     result = feedback(reference, reference)
     assert result["flagged"] == [] and len(result["reps"]) == 1
     assert len(result["frames"]) == len(reference) and list(result["joints"]) == list(JOINTS)
+
+
+# ------------------------------------------------------------------ issue 12's targets on them
+@pytest.mark.skipif(not mediapipe_available(), reason="mediapipe ([camera] extra) not installed")
+@pytest.mark.parametrize("check", [real_targets.check_record_home_video, real_targets.check_record_gym_one_rep])
+def test_coach_record_finds_every_complete_rep_of_a_real_video_and_no_other(check) -> None:
+    result = check()
+    assert result.passed, result.detail
+    clip = load(HOME if check is real_targets.check_record_home_video else GYM_1REP)
+    for (start, end), rep in zip(result.data["spans"], clip.reps):
+        # from leaving 10 % of the way down to coming back within 10 % of the standing level around it
+        assert rep.start - 2 <= start <= rep.start + 0.15 * rep.n_frames
+        assert rep.end - 0.15 * rep.n_frames <= end <= rep.end + 0.1 * rep.n_frames
+    assert result.data["result"]["rep_used"]["start_frame"] in [s for s, _ in result.data["spans"]]
