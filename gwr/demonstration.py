@@ -41,7 +41,8 @@ from gwr.body25 import JOINTS, N_JOINTS
 from gwr.enrolment import NoRepError, best_rep, steps_from_rep
 from gwr.feedback import body_height, body_scale, joint_errors
 from gwr.params import GWRParams
-from gwr.phase import _MEMBERS, Alignment, PhaseReference, align, part_displacement
+from gwr.parts import MEMBERS, part_displacement
+from gwr.phase import Alignment, PhaseReference, align
 from gwr.poses import fill_missing
 from gwr.scoring import Prepared, check_performance, prepare
 from gwr.stillness import STILL_FRAMES, standing_pose
@@ -160,8 +161,8 @@ def _part_excursion(displacement: np.ndarray) -> np.ndarray:
     """Mean over body parts of each part's mean joint displacement (n,), NaN with no part seen."""
     norm = np.linalg.norm(displacement, axis=-1)
     seen = ~np.isnan(norm)
-    count = seen @ _MEMBERS
-    moved = np.where(seen, norm, 0.0) @ _MEMBERS / np.maximum(count, 1)
+    count = seen @ MEMBERS
+    moved = np.where(seen, norm, 0.0) @ MEMBERS / np.maximum(count, 1)
     parts = count > 0
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(parts.any(axis=1), (moved * parts).sum(axis=1) / parts.sum(axis=1), np.nan)

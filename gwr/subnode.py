@@ -195,7 +195,8 @@ class SubnodeGWR(GrowingNetwork):
         return self
 
     def remove_exercise(self, exercise: str) -> list[str]:
-        """Forget ``exercise``: its trajectory and its users' subnodes (their ids are returned).
+        """Forget ``exercise``: its trajectory and its users' subnodes (their ids are returned; the
+        history says so).
 
         Its nodes stay, no longer pinned nor frozen unless another exercise's trajectory uses
         them, so a new recording of the exercise can reuse or prune them; the other exercises
@@ -209,6 +210,7 @@ class SubnodeGWR(GrowingNetwork):
         for traj in self.trajectories_.values():
             self.pinned_[traj] = True
         self.frozen_ &= self.pinned_
+        self.history_.append({"event": "removed", "exercise": exercise, "users": users, "at": utc_now()})
         return users
 
     def _make_room(self, free: int) -> None:

@@ -141,6 +141,12 @@ def test_a_second_exercise_leaves_the_first_exercises_verdicts_and_users_as_they
     assert np.array_equal(new.user_poses("ana", "squat"), old.user_poses("ana", "squat"))
     assert np.array_equal(new.trajectories_["squat"], old.trajectories_["squat"])
     assert verdicts("after") == before
+    status, out, err = _coach(capsys, "model", "info", model_path, "--json")
+    info = json.loads(out)
+    assert status == 0 and [e["name"] for e in info["exercises"]] == ["squat", "nod"]
+    squat, nod_info = info["exercises"]
+    assert [u["user"] for u in squat["users"]] == ["ana"] and nod_info["users"] == []
+    assert nod_info["steps"] == len(new.trajectories_["nod"]) and nod_info["fps"] == 30.0
     # and the new exercise is learnt well enough to recognise its own rep as correct
     own = perform("04", "head", TWO, seed=11)
     assert new.score(own.keypoints, "nod", fps=own.fps).flagged == []

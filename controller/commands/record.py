@@ -83,6 +83,7 @@ class Recorded:
     gwr: GWRParams
     expected_reps: int | None = None
     dropped_users: list[str] = field(default_factory=list)
+    exercises: list[str] = field(default_factory=list)  # the model's, after this one
 
     def warnings(self) -> list[str]:
         """Why the demonstration may be worth doing again, one line each."""
@@ -123,7 +124,7 @@ class Recorded:
                       "spread_px": _round(float(np.nanmax(demo.spread_px[k]))) if len(demo.reps) > 1 else None}
                      for k, x in enumerate(demo.reps)],
             "consistency_warn_px": self.params.warn_px, "consistency_max_px": self.params.max_px,
-            "warnings": self.warnings(), "users_dropped": self.dropped_users,
+            "warnings": self.warnings(), "users_dropped": self.dropped_users, "exercises": self.exercises,
         }
 
     def table(self) -> str:
@@ -142,7 +143,8 @@ class Recorded:
             agree = (f"every joint within {demo.consistency_px:.1f} px of the learnt rep "
                      f"(warned above {self.params.warn_px:g} px, refused above {self.params.max_px:g} px)")
         lines = [f"{'created' if self.created else 'updated'} {self.model}: exercise {self.exercise!r} from "
-                 f"{self.source} ({len(demo.raw)} frames, {demo.fps:g} fps)",
+                 f"{self.source} ({len(demo.raw)} frames, {demo.fps:g} fps); its exercises: "
+                 f"{', '.join(self.exercises)}",
                  f"reps found: {len(demo.reps)} ({how}; frames {spans})",
                  f"learnt: {kept}",
                  f"consistency: {agree}"]
@@ -232,7 +234,7 @@ def record(args: argparse.Namespace, model: SubnodeGWR | None, keypoints: np.nda
     learnt, dropped = learn(model, args.exercise, demo, args.keep, gwr)
     save_model(learnt, args.model)
     return Recorded(args.exercise, args.model, source, demo, args.keep, model is None, params, gwr,
-                    args.reps, dropped)
+                    args.reps, dropped, learnt.exercises_)
 
 
 def report(result: Recorded, as_json: bool) -> None:
