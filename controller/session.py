@@ -51,6 +51,7 @@ from behaviours.schema import (
     placeholders_of,
 )
 from controller.machine import CoachMachine
+from controller.tasks import spawn
 from gwr.body25 import GROUPS, INDEX, N_JOINTS
 from gwr.messages import DEFAULT_PREFIX, key
 
@@ -172,6 +173,24 @@ def main_issue(reps: list[RepRecord]) -> tuple[str | None, int]:
         return None, 0
     main = max(counts, key=lambda i: (counts[i], -ISSUE_ORDER.index(i)))
     return main, counts[main]
+
+
+def move_phrase(moves: list[str], visible: bool) -> str:
+    """The phrase ``{move}`` is made of: ``move_<direction>`` of the latest positioning verdict's first
+    direction, ``move_still`` when framed well, ``move_view`` when nobody is seen."""
+    return "move_" + (moves[0].replace(" ", "_") if moves else ("still" if visible else "view"))
+
+
+def plural_key(behaviour: Behaviour, phrase_key: str, language: str, values: Mapping[str, Any]) -> str:
+    """``K_one`` (``K_zero``) instead of ``K`` when the number its phrasings count is 1 (0)
+    (:data:`behaviours.schema.PLURAL_FORMS`) and the behaviour has that phrase."""
+    texts = behaviour.phrases[phrase_key].texts[language]
+    counted = next((n for n in COUNTED_BY if any(n in placeholders_of(t) for t in texts)), None)
+    if counted is not None:
+        form = PLURAL_FORMS.get(values[counted])
+        if form is not None and f"{phrase_key}_{form}" in behaviour.phrases:
+            return f"{phrase_key}_{form}"
+    return phrase_key
 
 
 def _number(value: Any) -> bool:
@@ -369,16 +388,7 @@ class CoachSession:
                 self.record.errors.append(f"{trigger} in {self.machine.state}: {exc}")
 
     def _spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
-        task = asyncio.ensure_future(coro)
-        self._tasks.add(task)
-
-        def done(t: asyncio.Task[Any]) -> None:
-            self._tasks.discard(t)
-            if not t.cancelled() and t.exception() is not None:
-                logger.error("%s failed: %s", what, t.exception())
-                self.record.errors.append(f"{what}: {t.exception()}")
-        task.add_done_callback(done)
-        return task
+        return spawn(coro, what, self._tasks, self.record.errors)
 
     def _threadsafe(self, handler: Callable[..., None]) -> Callable[..., None]:
         """Bus callbacks may come from a transport thread: hand them to the loop."""
@@ -561,8 +571,7 @@ class CoachSession:
         summary = self.record.summary or self.summary()
         main = summary["main_issue"]
         progress = summary["progress_px"]
-        keys = {"move": "move_" + (self._moves[0].replace(" ", "_") if self._moves
-                                   else ("still" if self.visible else "view")),
+        keys = {"move": move_phrase(self._moves, self.visible),
                 "main_issue": "issue_main" if main else "issue_none",
                 "progress": ("progress_none" if progress is None else "progress_better" if progress >= PROGRESS_MIN_PX
                              else "progress_worse" if progress <= -PROGRESS_MIN_PX else "progress_same")}
@@ -575,12 +584,7 @@ class CoachSession:
 
     def _phrase(self, phrase_key: str) -> str:
         values = self._values()
-        texts = self.behaviour.phrases[phrase_key].texts[self.language]
-        counted = next((n for n in COUNTED_BY if any(n in placeholders_of(t) for t in texts)), None)
-        if counted is not None:
-            form = PLURAL_FORMS.get(values[counted])
-            if form is not None and f"{phrase_key}_{form}" in self.behaviour.phrases:
-                phrase_key = f"{phrase_key}_{form}"
+        phrase_key = plural_key(self.behaviour, phrase_key, self.language, values)
         return " ".join(self._render(phrase_key, values).split())  # an empty fragment leaves no gap
 
     def _render(self, phrase_key: str, values: Mapping[str, Any]) -> str:

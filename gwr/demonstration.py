@@ -15,13 +15,19 @@ reference the coach judges everyone against, three things are checked here:
   excursion, measured from the standing level just before and just after it (a person rarely
   settles exactly where they stood before). When the exercise already has a trajectory, the
   demonstration is aligned to it instead (:func:`gwr.phase.align`) and its reps are the tracker's.
-- **agreement**. Each rep is aligned step by step to each other one with the tracker
-  (:class:`gwr.phase.PhaseReference` on that rep) and read off at its steps
-  (:func:`gwr.enrolment.steps_from_rep`); the *spread* of a joint between two reps is the
-  distance (the coach's own joint-wise ``d_pose``, shift and roll undone) that it exceeds in
-  ``FLAG_FRACTION`` of the rep's steps, the share of a rep at which the coach flags a joint. A
-  rep that the tracker cannot follow through the other at all has an infinite spread.
-  ``consistency_px`` is the largest spread of any joint from the reference rep.
+- **agreement**. Every two reps are matched step by step by dynamic time warping of their part
+  displacements (:func:`dtw_path`: both reps whole, start to start, end to end, so the way down of
+  one meets the way down of the other; the phase tracker, built to follow a person live from an
+  unknown start, was measured to mistake the way down of one real rep for the way up of the
+  other). The *spread* of a joint between two reps is the distance (the coach's own joint-wise
+  ``d_pose``, shift and roll undone) that it exceeds in ``FLAG_FRACTION`` of the reference rep's
+  steps, the share of a rep at which the coach flags a joint. ``consistency_px`` is the largest
+  spread of any joint of any rep from the reference rep; above ``warn_px`` (2 ``d_t,pose``) the
+  reps disagree enough for the coach to flag one against the other. When a whole body part
+  (:data:`gwr.body25.GROUPS`) differs, the mean spread of its joints above ``max_px``
+  (4 ``d_t,pose``), the reps are not one exercise (a bent head, a tilted trunk, knees not bent);
+  a single joint that far off is the pose estimator's doing as often as the person's (MediaPipe
+  on a camera delivering 7-13 frames a second places one wrist 15-20 px apart in identical reps).
 - **the rep kept**: the *medoid*, the rep whose spreads to the others are least (without a
   reference), or the tracker's best-fitting rep (with one); or the *consensus*, every rep's
   poses at the medoid's steps averaged. Which to learn is chosen by measurement
@@ -37,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gwr.body25 import JOINTS, N_JOINTS
+from gwr.body25 import GROUPS, INDEX, JOINTS, N_JOINTS
 from gwr.enrolment import NoRepError, best_rep, steps_from_rep
 from gwr.feedback import body_height, body_scale, joint_errors
 from gwr.params import GWRParams
@@ -66,7 +72,7 @@ class DemonstrationParams:
     hold_s: float = 0.3
     hold_share: float = 0.01  # of body height: a pose held over hold_s stays this close to its median
     warn_px: float = 10.0  # 2 d_t,pose: a joint the coach would flag in one rep against the other
-    max_px: float = 20.0  # 4 d_t,pose: not one exercise (a head bent, a trunk tilted, knees not bent)
+    max_px: float = 20.0  # 4 d_t,pose, a body part's mean: not one exercise (a head bent, a trunk tilted, ...)
 
     def check(self) -> "DemonstrationParams":
         for name in ("standing_share", "min_depth_share", "min_excursion_share", "return_fraction", "hold_share"):
@@ -106,7 +112,7 @@ class Demonstration:
     reps: list[DemoRep]
     reference: int  # position in ``reps`` of the rep kept (or whose steps the consensus follows)
     spread_px: np.ndarray  # (n_reps, 25) each rep's spread from the reference rep (0 for itself)
-    aligned: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # (n_reps, T, 25, 2)
+    aligned: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # (n_reps, T, 25, 2) at its steps
     by_tracker: bool = False  # reps found by aligning to an existing trajectory
     shallow: list[tuple[int, int]] = field(default_factory=list)  # complete excursions too shallow to be reps
 
@@ -121,6 +127,21 @@ class Demonstration:
             return None
         return float(np.nanmax(self.spread_px))
 
+    def part_spread_px(self) -> dict[str, float]:
+        """Per body part (:data:`gwr.body25.GROUPS`), the largest over the reps of its joints' mean
+        spread from the reference rep (empty with one rep)."""
+        if len(self.reps) < 2:
+            return {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return {part: float(np.nanmax(np.nanmean(self.spread_px[:, [INDEX[j] for j in names]], axis=1)))
+                    for part, names in GROUPS.items()}
+
+    def worst_part(self) -> tuple[str, float] | None:
+        """The body part that differs most between the reps, and by how much (None: one rep)."""
+        parts = self.part_spread_px()
+        return max(parts.items(), key=lambda kv: kv[1]) if parts else None
+
     def worst_joints(self, limit_px: float, n: int = 3) -> list[str]:
         """Up to ``n`` joints whose largest spread exceeds ``limit_px``, worst first."""
         if len(self.reps) < 2:
@@ -132,29 +153,35 @@ class Demonstration:
     def training(self, keep: str = "best") -> np.ndarray:
         """The performance to learn (m, 25, 3), one frame every ``1 / fps`` s: the reference rep
         with its standing margins, or (``keep="consensus"``) the same margins around the mean of
-        every rep that could be followed, at the reference rep's steps."""
+        every rep at the reference rep's steps."""
         if keep not in KEEPS:
             raise ValueError(f"keep={keep!r} must be one of {', '.join(KEEPS)}")
         r = self.rep
         poses = fill_missing(self.raw[r.first_frame:r.last_frame + 1])
         if keep == "consensus" and len(self.reps) > 1:
-            followed = np.isfinite(self.spread_px).all(axis=1)
-            mean = self.aligned[followed].mean(axis=0)
+            mean = self.aligned.mean(axis=0)
             poses[r.start_frame - r.first_frame:r.end_frame - r.first_frame + 1, :, :2] = mean
         return uniform(poses, self.prepared.times[r.first_frame:r.last_frame + 1], self.fps)
 
 
-def uniform(poses: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
-    """Poses (n, 25, D) stamped ``times`` (n,) s, linearly resampled to one every ``1 / fps`` s
-    (a robot's camera delivers frames unevenly; a trajectory has one step per frame)."""
+def uniform(poses: np.ndarray, times: np.ndarray, fps: float, max_gap_s: float = math.inf) -> np.ndarray:
+    """Poses (n, 25, 3) stamped ``times`` (n,) s, linearly resampled to one every ``1 / fps`` s (a
+    robot's camera delivers frames unevenly; a trajectory has one step per frame). A joint is
+    missing at a resampled time unless seen in both frames around it, at most ``max_gap_s`` apart."""
+    poses = np.asarray(poses, dtype=np.float64)
     t = np.asarray(times, dtype=np.float64)
     if len(t) < 2 or np.allclose(np.diff(t), 1.0 / fps, rtol=0.02):
-        return np.asarray(poses, dtype=np.float64).copy()
+        return poses.copy()
     grid = t[0] + np.arange(int(math.floor((t[-1] - t[0]) * fps + 1e-9)) + 1) / fps
     hi = np.clip(np.searchsorted(t, grid, side="right"), 1, len(t) - 1)
     lo = hi - 1
     w = np.clip((grid - t[lo]) / np.maximum(t[hi] - t[lo], 1e-9), 0.0, 1.0)[:, None, None]
-    return (1.0 - w) * poses[lo] + w * poses[hi]
+    out = (1.0 - w) * poses[lo] + w * poses[hi]
+    on_frame = (w[:, 0, 0] < 1e-9)[:, None]  # a resampled time that is a frame's own
+    bridged = (poses[hi, :, 2] > 0) & ((t[hi] - t[lo]) <= max_gap_s)[:, None]
+    seen = (poses[lo, :, 2] > 0) & (on_frame | bridged)
+    out[~seen] = 0.0
+    return out
 
 
 def _part_excursion(displacement: np.ndarray) -> np.ndarray:
@@ -191,12 +218,15 @@ def held_mask(keypoints: np.ndarray, times: np.ndarray, usable: np.ndarray, hold
     out = np.zeros(n, bool)
     for i in range(n):
         j = int(np.searchsorted(times, times[i] + hold_s, side="right"))
-        if j - i < STILL_FRAMES + 1 or not usable[i:j].all():
-            continue
-        window = keypoints[i:j]
-        if np.nanmax(excursion(window, standing_pose(window))) <= tolerance_px:
+        if j - i >= STILL_FRAMES + 1 and usable[i:j].all() and is_held(keypoints[i:j], tolerance_px):
             out[i:j] = True
     return out
+
+
+def is_held(window: np.ndarray, tolerance_px: float) -> bool:
+    """Every pose of ``window`` (k, 25, 3) within ``tolerance_px`` (excursion) of their median."""
+    e = excursion(window, standing_pose(window))
+    return bool(np.isfinite(e).all() and e.max() <= tolerance_px)
 
 
 def find_standing(rec: Prepared, params: DemonstrationParams) -> tuple[int, np.ndarray, np.ndarray]:
@@ -348,15 +378,24 @@ def spread(reference: np.ndarray, other: np.ndarray, gwr: GWRParams) -> tuple[np
         return np.nanquantile(errors, 1.0 - FLAG_FRACTION, axis=0), path
 
 
-def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = None, name: str = "demonstration",
-            trajectory: np.ndarray | None = None, trajectory_fps: float = 30.0,
-            params: DemonstrationParams | None = None, gwr: GWRParams | None = None) -> Demonstration:
-    """Find, compare and choose the reps of a demonstration ``X`` (n, 25, 2|3) (module docstring).
+@dataclass
+class Found:
+    """The reps of a recording, before they are compared (:func:`find_demo_reps`)."""
 
-    ``trajectory`` (T, 25, 2), recorded at ``trajectory_fps``: the exercise's existing reference,
-    to align to. Raises :class:`gwr.enrolment.NoRepError` when no complete rep is found and
-    ValueError when nobody is in the recording.
-    """
+    raw: np.ndarray  # (n, 25, 3) as recorded
+    prepared: Prepared
+    excursion: np.ndarray  # (n,) px
+    reps: list[DemoRep]
+    shallow: list[tuple[int, int]]
+    alignment: Alignment | None  # with a trajectory: the tracker's path
+
+
+def find_demo_reps(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = None,
+                   name: str = "demonstration", trajectory: np.ndarray | None = None, trajectory_fps: float = 30.0,
+                   params: DemonstrationParams | None = None, gwr: GWRParams | None = None) -> Found:
+    """The complete reps of a demonstration ``X`` (n, 25, 2|3) (module docstring), from the standing
+    pose or, given the exercise's ``trajectory`` (T, 25, 2) recorded at ``trajectory_fps``, aligned to
+    it. ValueError when nobody is in the recording; no rep is an empty list."""
     p = (params or DemonstrationParams()).check()
     g = gwr or GWRParams()
     raw = check_performance(X, name)
@@ -365,13 +404,27 @@ def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = Non
         frame, window, standing = find_standing(rec, p)
         rec = Prepared(rec.keypoints, rec.times, rec.usable, frame, window, standing)
     e = excursion(rec.keypoints, rec.standing, rec.usable)
-    shallow: list[tuple[int, int]] = []
     if trajectory is None:
         reps, shallow = find_reps(e, rec.times, body_height(rec.standing), p)
-    else:
-        alignment = align(PhaseReference(trajectory, fps=trajectory_fps), rec.keypoints, rec.standing, rec.times,
-                          body_scale(rec.standing, trajectory[0], g))
-        reps = _from_alignment(alignment, e)
+        return Found(raw, rec, e, reps, shallow, None)
+    alignment = align(PhaseReference(trajectory, fps=trajectory_fps), rec.keypoints, rec.standing, rec.times,
+                      body_scale(rec.standing, trajectory[0], g))
+    return Found(raw, rec, e, _from_alignment(alignment, e), [], alignment)
+
+
+def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = None, name: str = "demonstration",
+            trajectory: np.ndarray | None = None, trajectory_fps: float = 30.0,
+            params: DemonstrationParams | None = None, gwr: GWRParams | None = None) -> Demonstration:
+    """Find, compare and choose the reps of a demonstration ``X`` (n, 25, 2|3) (module docstring).
+
+    Arguments as :func:`find_demo_reps`. Raises :class:`gwr.enrolment.NoRepError` when no complete
+    rep is found and ValueError when nobody is in the recording.
+    """
+    p = (params or DemonstrationParams()).check()
+    g = gwr or GWRParams()
+    found = find_demo_reps(X, fps=fps, stamps=stamps, name=name, trajectory=trajectory,
+                           trajectory_fps=trajectory_fps, params=p, gwr=g)
+    raw, rec, reps = found.raw, found.prepared, found.reps
     if not reps:
         raise NoRepError(f"{name}: no complete rep found (the person must leave standing, go through the exercise "
                          "and come back to standing while in view)")
@@ -385,8 +438,8 @@ def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = Non
         for j in range(n):
             if i != j:
                 spreads[i, j], paths[i, j] = spread(segments[i], segments[j], g)
-    if trajectory is not None:
-        reference = alignment.reps.index(best_rep(alignment))
+    if found.alignment is not None:
+        reference = found.alignment.reps.index(best_rep(found.alignment))
     else:  # the medoid: least mean spread to the others
         mismatch = [float(np.mean([np.nanmean(spreads[i, j]) for j in range(n) if j != i])) if n > 1 else 0.0
                     for i in range(n)]
@@ -395,8 +448,8 @@ def analyse(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | None = Non
     aligned = np.stack([filled[ref.start_frame:ref.end_frame + 1, :, :2] if j == reference else
                         at_steps(paths[reference, j], filled[reps[j].start_frame:reps[j].end_frame + 1, :, :2],
                                  ref.end_frame - ref.start_frame + 1) for j in range(n)])
-    demo = Demonstration(raw, rec, float(fps), e, reps, reference, spreads[reference], aligned,
-                         by_tracker=trajectory is not None, shallow=shallow)
+    demo = Demonstration(raw, rec, float(fps), found.excursion, reps, reference, spreads[reference], aligned,
+                         by_tracker=found.alignment is not None, shallow=found.shallow)
     logger.info("%s: %d rep(s) %s; reference rep %d (frames %d-%d); consistency %s px", name, n,
                 [(r.start_frame, r.end_frame) for r in reps], demo.rep.index, demo.rep.start_frame,
                 demo.rep.end_frame, "-" if demo.consistency_px is None else f"{demo.consistency_px:.1f}")

@@ -119,9 +119,17 @@ def test_a_rep_done_differently_disagrees_beyond_the_refusal_spread(execution: s
     other = perform("01", execution, ONE, seed=2)
     demo = analyse(np.concatenate([two.keypoints, other.keypoints]), fps=two.fps)
     assert len(demo.reps) == 3
-    assert demo.consistency_px > DemonstrationParams().max_px
+    part, px = demo.worst_part()
+    assert px > DemonstrationParams().max_px
+    assert part == {"head": "head", "side": "arms", "legs": "legs"}[execution] or execution == "legs"
     worst = int(np.argmax(np.nanmax(demo.spread_px, axis=1)))
     assert worst == 2 or demo.reference == 2  # the odd rep is the one far from the others
+
+
+def test_correct_reps_keep_every_body_part_well_within_the_refusal_spread() -> None:
+    perf = perform("08", "correct", THREE, seed=8)
+    demo = analyse(perf.keypoints, fps=perf.fps)
+    assert max(demo.part_spread_px().values()) < DemonstrationParams().warn_px
 
 
 def test_a_rep_repeated_exactly_has_no_spread() -> None:
@@ -154,11 +162,15 @@ def test_dtw_never_matches_the_way_down_with_the_way_up() -> None:
 
 
 def test_uneven_stamps_are_resampled_to_one_pose_per_frame() -> None:
-    poses = np.zeros((3, 25, 3))
+    poses = np.ones((3, 25, 3))
     poses[:, :, 0] = np.array([0.0, 10.0, 40.0])[:, None]
+    poses[2, 5, 2] = 0.0  # joint 5 unseen in the last frame
     out = uniform(poses, np.array([0.0, 0.1, 0.4]), fps=10.0)
     assert out.shape == (5, 25, 3)
-    assert np.allclose(out[:, 0, 0], [0.0, 10.0, 20.0, 30.0, 40.0])
+    assert np.allclose(out[:, 0, 0], [0.0, 10.0, 20.0, 30.0, 40.0]) and (out[:, 0, 2] == 1).all()
+    assert (out[:2, 5, 2] == 1).all() and (out[2:, 5] == 0).all()  # not interpolated towards an unseen joint
+    gap = uniform(poses, np.array([0.0, 0.1, 0.4]), fps=10.0, max_gap_s=0.2)
+    assert (gap[2:4, 0] == 0).all() and gap[1, 0, 0] == 10.0  # the 0.3 s gap is not bridged
 
 
 def test_the_excursion_of_the_standing_pose_itself_is_zero() -> None:
