@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_pose.py
 	$(PY) bench/bench_camera.py
+	$(PY) bench/bench_record.py
 
 soak: $(STAMP)
 	$(PY) bench/soak.py --minutes 10

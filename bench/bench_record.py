@@ -8,7 +8,9 @@
   (the medoid) and one from their consensus (every rep averaged at the medoid's steps), the held-out
   rep scored by each as ``coach feedback`` scores (``SubnodeGWR.score``): its mean joint error over
   the rep's frames and the joints flagged. On lifelike keypoints (4 reps at tempos 0.85-1.15,
-  1.5 px of correlated wobble, three bodies) and on MediaPipe over a rendered 4-rep video.
+  1.5 px of correlated wobble, three bodies), the same with rep 2 squatting 8 px shallower (the
+  correct reps scored: does the consensus carry the odd rep into the reference?), and on MediaPipe
+  over a rendered 4-rep video.
 
 JSON in ``bench/results/record.json``.
 """
@@ -31,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from adapters.openpose import read_sequence  # noqa: E402
 from controller.models import coaching_model  # noqa: E402
+from gwr.body25 import INDEX  # noqa: E402
 from gwr.demonstration import KEEPS, analyse  # noqa: E402
 from sim.lifelike import Variant, perform  # noqa: E402
 from sim.video import demonstration_video  # noqa: E402
@@ -38,6 +41,7 @@ from sim.video import demonstration_video  # noqa: E402
 RESULTS = Path(__file__).parent / "results" / "record.json"
 COACH = [sys.executable, "-m", "controller.cli"]
 TEN_SECONDS = Variant("three_in_10s", lead_in_s=1.0, rest_s=0.75, tail_s=0.75, reps=3, tempo=(1.1, 1.0, 1.2))
+SHALLOWER_PX = 8.0
 KEEP_VARIANT = Variant("four_reps", lead_in_s=1.0, rest_s=1.0, tail_s=1.0, reps=4, tempo=(1.0, 0.85, 1.15, 1.0),
                        wobble_px=1.5)
 
@@ -87,11 +91,26 @@ def held_out(keypoints: np.ndarray, fps: float) -> dict[str, list[dict[str, floa
     return out
 
 
+def with_a_shallower_rep(keypoints: np.ndarray, rep: tuple[int, int], px: float) -> np.ndarray:
+    """``keypoints`` with the hips of one rep ``px`` higher at its bottom (a shallower squat)."""
+    out = keypoints.copy()
+    a, b = rep
+    hip = out[a:b + 1, INDEX["MidHip"], 1]
+    depth = np.clip((hip - hip[0]) / max(float(np.ptp(hip)), 1.0), 0.0, 1.0)
+    for joint in ("MidHip", "RHip", "LHip", "RKnee", "LKnee"):
+        out[a:b + 1, INDEX[joint], 1] -= px * depth
+    return out
+
+
 def keep_comparison(root: Path) -> dict[str, Any]:
     cases: dict[str, Any] = {}
     for avatar in ("01", "04", "08"):
         perf = perform(avatar, "correct", KEEP_VARIANT, seed=3)
         cases[f"lifelike_{avatar}"] = held_out(perf.keypoints, perf.fps)
+        # one rep 8 px shallower at the hips: does the consensus carry it into the reference?
+        odd = with_a_shallower_rep(perf.keypoints, perf.reps[1], SHALLOWER_PX)
+        scored = held_out(odd, perf.fps)
+        cases[f"lifelike_{avatar}_one_shallower"] = {k: [r for r in v if r["rep"] != 2] for k, v in scored.items()}
     video = demonstration_video(root / "four_reps.mp4", KEEP_VARIANT, walk=False)
     subprocess.run(COACH + ["pose", str(video.path), "--out", str(root / "four_reps")], check=True,
                    capture_output=True, cwd=Path(__file__).resolve().parents[1])
@@ -99,9 +118,11 @@ def keep_comparison(root: Path) -> dict[str, Any]:
     summary = {}
     for keep in KEEPS:
         rows = [r for case in cases.values() for r in case[keep] if r["mean_error_px"] is not None]
+        odd = [r for name, case in cases.items() if name.endswith("_one_shallower") for r in case[keep]]
         summary[keep] = {"mean_error_px": round(float(np.mean([r["mean_error_px"] for r in rows])), 3),
                          "flagged_per_rep": round(float(np.mean([r["flagged"] for r in rows])), 3),
-                         "reps_scored_ok": sum(r["reps_scored"] == 1 for r in rows), "held_out": len(rows)}
+                         "reps_scored_ok": sum(r["reps_scored"] == 1 for r in rows), "held_out": len(rows),
+                         "with_a_shallower_rep_mean_error_px": round(float(np.mean([r["mean_error_px"] for r in odd])), 3)}
     return {"cases": cases, "summary": summary}
 
 

@@ -31,7 +31,7 @@ from gwr.verdict import too_fast
 logger = logging.getLogger(__name__)
 
 DEFAULT_FPS = 30.0
-DEFAULT_KEEP = "best"  # measured against "consensus" in bench/bench_record.py (docs/recording.md)
+DEFAULT_KEEP = "consensus"  # measured against "best" in bench/bench_record.py (docs/recording.md)
 
 
 @dataclass

@@ -79,7 +79,9 @@ def test_the_table_says_the_same_in_words(tmp_path, capsys, squats):
     assert status == 0, err
     used = result["rep_used"]
     assert f"reps found: {result['reps_found']} (from the standing pose" in table
-    assert f"learnt: rep {used['index']} (frames {used['start_frame']}-{used['end_frame']}" in table
+    assert result["keep"] == "consensus"  # the default, by measurement (bench/bench_record.py)
+    assert (f"learnt: the consensus of the reps at the steps of rep {used['index']} "
+            f"(frames {used['start_frame']}-{used['end_frame']}") in table
     assert f"every joint within {result['consistency_px']:.1f} px of the learnt rep" in table
     assert "WARNING" not in table
 
@@ -264,3 +266,17 @@ def test_a_corrupt_or_newer_model_is_refused_and_left_untouched(tmp_path, capsys
     assert str(existing) in line and ("newer" in line if damage == "newer" else "readable" in line)
     assert _digest(existing) == digest
     assert sorted(p.name for p in existing.parent.iterdir()) == listing  # not moved aside, no temp file
+
+
+def test_keep_best_learns_the_medoid_rep_itself(tmp_path, capsys, squats):
+    folder, _ = squats
+    status, out, err = _coach(capsys, "record", "--exercise", "squat", "--from", folder, "--model", tmp_path / "m.npz",
+                              "--keep", "best", "--json")
+    assert status == 0, err
+    result = json.loads(out)
+    used = result["rep_used"]
+    assert result["keep"] == "best"
+    status, table, _ = _coach(capsys, "record", "--exercise", "squat", "--from", folder, "--model", tmp_path / "n.npz",
+                              "--keep", "best")
+    assert f"learnt: rep {used['index']} (frames {used['start_frame']}-{used['end_frame']}" in table
+    assert "the rep closest to the others" in table
