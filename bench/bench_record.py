@@ -102,6 +102,10 @@ def with_a_shallower_rep(keypoints: np.ndarray, rep: tuple[int, int], px: float)
     return out
 
 
+def _mean(rows: list[dict[str, Any]], name: str) -> float:
+    return round(float(np.mean([r[name] for r in rows])), 3)
+
+
 def keep_comparison(root: Path) -> dict[str, Any]:
     cases: dict[str, Any] = {}
     for avatar in ("01", "04", "08"):
@@ -119,10 +123,9 @@ def keep_comparison(root: Path) -> dict[str, Any]:
     for keep in KEEPS:
         rows = [r for case in cases.values() for r in case[keep] if r["mean_error_px"] is not None]
         odd = [r for name, case in cases.items() if name.endswith("_one_shallower") for r in case[keep]]
-        summary[keep] = {"mean_error_px": round(float(np.mean([r["mean_error_px"] for r in rows])), 3),
-                         "flagged_per_rep": round(float(np.mean([r["flagged"] for r in rows])), 3),
+        summary[keep] = {"mean_error_px": _mean(rows, "mean_error_px"), "flagged_per_rep": _mean(rows, "flagged"),
                          "reps_scored_ok": sum(r["reps_scored"] == 1 for r in rows), "held_out": len(rows),
-                         "with_a_shallower_rep_mean_error_px": round(float(np.mean([r["mean_error_px"] for r in odd])), 3)}
+                         "with_a_shallower_rep_mean_error_px": _mean(odd, "mean_error_px")}
     return {"cases": cases, "summary": summary}
 
 

@@ -23,7 +23,6 @@ import asyncio
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Awaitable, Callable
 from importlib import resources
 from pathlib import Path
@@ -170,6 +169,9 @@ class RecordingSession:
             await asyncio.wait_for(self._finished.wait(), timeout)
         except asyncio.TimeoutError:
             self.errors.append(f"the recording did not end within {timeout:g} s (state {self.machine.state})")
+            if not self._judging:  # what was recorded is judged all the same
+                self._judging = True
+                await self._judge()
         finally:
             await self.machine.close()
             pump.cancel()
@@ -274,11 +276,15 @@ class RecordingSession:
         self._finished.set()
 
     async def _check(self) -> None:
+        await self._judge()
+        self.enqueue("checked")
+
+    async def _judge(self) -> None:
+        """Compare the reps recorded (off the loop)."""
         async with self._recording:
             steady = self.demo.steady()
         if len(steady) >= 2:
             self.result, self.refused = await asyncio.to_thread(self.judge, steady)
-        self.enqueue("checked")
 
     # ------------------------------------------------------------------ speaking
     def _values(self) -> dict[str, Any]:

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gwr.body25 import GROUPS, INDEX, JOINTS, N_JOINTS
-from gwr.enrolment import NoRepError, best_rep, steps_from_rep
+from gwr.enrolment import NoRepError, best_rep
 from gwr.feedback import body_height, body_scale, joint_errors
 from gwr.params import GWRParams
 from gwr.parts import MEMBERS, part_displacement

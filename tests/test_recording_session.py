@@ -108,3 +108,22 @@ def test_pepper_speaks_the_language_asked_for() -> None:
 def test_a_language_the_behaviour_lacks_is_refused() -> None:
     with pytest.raises(ValueError, match="'fr' is not one of the behaviour's"):
         RecordingSession(load_behaviour(record_behaviour_path()), FakeRobot(), judge, reps=3, language="fr")
+
+
+def test_a_recording_that_runs_out_of_time_is_judged_on_what_was_recorded() -> None:
+    perf = perform("01", "correct", SQUATS, seed=1)
+
+    async def run() -> RecordingSession:
+        robot = FakeRobot()
+        await robot.connect()
+        session = RecordingSession(load_behaviour(record_behaviour_path()), robot, judge, reps=10)
+        running = asyncio.ensure_future(session.run(timeout=2.0))
+        for kp, t in zip(perf.keypoints, perf.stamps):
+            await session.pose(kp, float(t))
+            await asyncio.sleep(0.0)
+        await running
+        return session
+
+    session = asyncio.run(run())
+    assert any("did not end within 2 s" in e for e in session.errors)
+    assert session.result is not None and len(session.result.reps) == len(perf.reps)
