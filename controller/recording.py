@@ -8,9 +8,11 @@ each rep aloud, and say whether the reps were consistent. :class:`RecordingSessi
 behind it, the model of a :class:`~controller.machine.CoachMachine`, acting only through the
 :class:`~adapters.robot.Robot`.
 
-One task pulls the camera's frames (``robot.get_frame()``, the one camera consumer), runs the
-pose estimator, draws the skeleton on the frame for the tablet (:func:`adapters.overlay.draw_overlay`
-into a :class:`~adapters.tablet.TabletServer`) and hands the pose to the session, which keeps the
+The camera is subscribed once, by a :class:`~adapters.frames.FrameFeed` (``coach run``'s, at
+``--camera-resolution``); one task takes each newest frame, runs the pose estimator, draws the
+skeleton on that frame for the tablet (:func:`adapters.overlay.draw_overlay` into a
+:class:`~adapters.tablet.TabletServer`, served on the address facing the robot under a per-session
+token) and hands the pose to the session, which keeps the
 demonstration (:class:`gwr.live_demo.LiveDemonstration`: from the moment the expert stands still,
 reps found by the rule the recording is judged by). The recording ends after N reps or a touch of
 Pepper's head; the reps are then compared (:mod:`controller.recorded`), Pepper says the verdict,
@@ -22,7 +24,6 @@ import argparse
 import asyncio
 import logging
 import math
-import time
 from collections.abc import Awaitable, Callable
 from importlib import resources
 from pathlib import Path
@@ -30,7 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot, redact_url
+from adapters.naoqi_camera import parse_resolution
 from adapters.overlay import draw_overlay
 from adapters.pose_estimator import EstimatorUnavailable, PoseEstimator, make_estimator
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, Robot
@@ -39,9 +42,10 @@ from behaviours.loader import load_behaviour
 from behaviours.schema import Behaviour, StateSpec
 from controller.cli import UsageError
 from controller.machine import CoachMachine
-from controller.tasks import spawn
 from controller.recorded import analyse_demonstration, learn_and_save, refusal, report
+from controller.robot_args import check_robot_args
 from controller.session import NAOQI_LANGUAGES, SPOKEN_ISSUES, move_phrase, plural_key
+from controller.tasks import spawn
 from gwr.demonstration import Demonstration, DemonstrationParams
 from gwr.enrolment import NoRepError
 from gwr.live_demo import STEADY_FPS, LiveDemonstration
@@ -71,8 +75,10 @@ def add_live_arguments(p: argparse.ArgumentParser) -> None:
     live.add_argument("--behaviour", type=Path, help="the recording's behaviour YAML "
                                                      "(default: behaviours/record_demonstration.yaml)")
     live.add_argument("--language", help="the language Pepper speaks (default: the behaviour's coaching.language)")
-    live.add_argument("--tablet-host", default="127.0.0.1",
-                      help="address the tablet page is served on; must be reachable from the robot")
+    live.add_argument("--tablet-host", default=None,
+                      help="address of this machine the tablet loads the page from (default: the one facing the robot)")
+    live.add_argument("--camera-resolution", default="auto",
+                      help="auto (the largest giving 10 fps, measured), qqvga, qvga, vga or 4vga")
     live.add_argument("--timeout", type=float, default=RECORD_TIMEOUT_S,
                       help=f"end the recording after this many seconds (default {RECORD_TIMEOUT_S:g})")
 
@@ -115,6 +121,7 @@ class RecordingSession:
         self.stopped_by: str | None = None
         self.result: Demonstration | None = None
         self.refused: str | None = None
+        self.camera: dict[str, Any] = {}  # the camera feed's figures, once over
         self._framed = 0
         self._last_seen = -math.inf
         self._pending = 0  # reps found, not yet counted aloud
@@ -168,10 +175,7 @@ class RecordingSession:
         try:
             await asyncio.wait_for(self._finished.wait(), timeout)
         except asyncio.TimeoutError:
-            self.errors.append(f"the recording did not end within {timeout:g} s (state {self.machine.state})")
-            if not self._judging:  # what was recorded is judged all the same
-                self._judging = True
-                await self._judge()
+            await self.give_up(f"the recording did not end within {timeout:g} s (state {self.machine.state})")
         finally:
             await self.machine.close()
             pump.cancel()
@@ -183,6 +187,14 @@ class RecordingSession:
             await asyncio.gather(*self._tasks, return_exceptions=True)
             if self.tablet_url is not None:
                 await self.robot.hide_tablet()
+
+    async def give_up(self, reason: str) -> None:
+        """End at once (out of time): what was recorded is judged all the same, nothing more is said."""
+        self.errors.append(reason)
+        if not self._judging:
+            self._judging = True
+            await self._judge()
+        self._finished.set()
 
     def enqueue(self, item: str | Callable[[], str | None]) -> None:
         self._inbox.put_nowait(item)
@@ -328,21 +340,19 @@ class RecordingSession:
             self.enqueue(done)
 
 
-async def _poses(robot: Robot, estimator: PoseEstimator, session: RecordingSession,
+async def _poses(feed: FrameFeed, estimator: PoseEstimator, session: RecordingSession,
                  tablet: TabletServer | None) -> None:
-    """The camera's frames through the estimator to the session, the skeleton drawn for the tablet."""
+    """Each newest camera frame through the estimator to the session, the skeleton drawn on it for the
+    tablet (the frame estimated is the frame shown)."""
+    seen = 0
     while True:
-        asked = time.monotonic()
-        frame = await robot.get_frame()
-        taken = 0.5 * (asked + time.monotonic())  # the frame was taken during the call, before the estimator
-        if frame is None:
-            await asyncio.sleep(0.05)
-            continue
-        keypoints = await asyncio.to_thread(estimator.estimate, frame)
-        await session.pose(keypoints, taken)
+        frame = await feed.next(seen)
+        seen = frame.seq
+        keypoints = await asyncio.to_thread(estimator.estimate, frame.image)
+        await session.pose(keypoints, frame.taken)  # stamped when asked for
         if tablet is not None:
             instruction = "" if session.positioned or not session.moves else ", ".join(session.moves)
-            tablet.update(draw_overlay(frame, keypoints, rep=session.count or None, instruction=instruction),
+            tablet.update(draw_overlay(frame.image, keypoints, rep=session.count or None, instruction=instruction),
                           rep=session.count, instruction=instruction)
 
 
@@ -350,6 +360,11 @@ def record_live(args: argparse.Namespace, model: SubnodeGWR | None) -> int:
     """``coach record --robot``: record, judge and learn a demonstration live (module docstring)."""
     behaviour = load_behaviour(args.behaviour or record_behaviour_path())
     reps = args.reps or behaviour.coaching.reps
+    _, args.tablet_host = check_robot_args(args)
+    try:
+        args.camera_resolution = parse_resolution(args.camera_resolution)
+    except ValueError as exc:
+        raise UsageError(f"--camera-resolution: {exc}") from None
     if args.language is not None and args.language not in behaviour.languages:
         raise UsageError(f"--language {args.language!r}: {behaviour.path} speaks {', '.join(behaviour.languages)}")
     if not (math.isfinite(args.timeout) and args.timeout > 0):
@@ -379,15 +394,17 @@ def record_live(args: argparse.Namespace, model: SubnodeGWR | None) -> int:
         raise ValueError(session.refused)
     result = learn_and_save(args, model, session.result, source)
     result.live = {"reps_counted": session.count, "reps_asked": reps, "states": session.states,
-                   "said": session.said, "stopped_by": session.stopped_by, "errors": session.errors}
+                   "said": session.said, "stopped_by": session.stopped_by, "errors": session.errors,
+                   "camera": session.camera}
     report(result, args.json)
     return 0
 
 
 async def _live(args: argparse.Namespace, behaviour: Behaviour, estimator: PoseEstimator,
                 judge: Callable[[np.ndarray], tuple[Demonstration | None, str | None]], reps: int) -> RecordingSession:
-    robot = NaoqiRobot(args.robot)
-    tablet = TabletServer(host=args.tablet_host).start()
+    robot = NaoqiRobot(args.robot, camera_resolution=args.camera_resolution)
+    tablet: TabletServer | None = None
+    feed: FrameFeed | None = None
     poses: asyncio.Task[None] | None = None
     try:
         try:
@@ -395,15 +412,24 @@ async def _live(args: argparse.Namespace, behaviour: Behaviour, estimator: PoseE
         except Exception as exc:  # noqa: BLE001 - any failure to reach the robot is one line for the user
             raise OSError(f"--robot {redact_url(args.robot)}: {exc}") from None
         await robot.prepare()
+        if await robot.has_tablet():
+            tablet = TabletServer(host=args.tablet_host).start()
+        else:
+            logger.warning("the robot has no ALTabletService: the recording goes on with speech and gestures")
         session = RecordingSession(behaviour, robot, judge, reps=reps, language=args.language,
-                                   tablet_url=tablet.url)
-        poses = asyncio.get_running_loop().create_task(_poses(robot, estimator, session, tablet))
+                                   tablet_url=tablet.url if tablet is not None else None)
+        feed = FrameFeed(robot).start()  # the one camera subscription
+        poses = asyncio.get_running_loop().create_task(_poses(feed, estimator, session, tablet))
         await session.run(args.timeout)
+        session.camera = {**robot.camera.report(), **feed.stats()}
         logger.info("recording: states %s; said %s", session.states, session.said)
         return session
     finally:
         if poses is not None:
             poses.cancel()
             await asyncio.gather(poses, return_exceptions=True)
+        if feed is not None:
+            await feed.stop()
         await robot.close()
-        tablet.stop()
+        if tablet is not None:
+            tablet.stop()

@@ -45,18 +45,18 @@ def squatting_camera() -> tuple[object, list[float]]:
 def test_live_recording_counts_the_reps_aloud_and_learns_the_exercise(tmp_path: Path, capsys) -> None:
     camera, _ = squatting_camera()
     model = tmp_path / "coach.npz"
-    with SimulatedPepper(frame_source=camera) as pepper:
+    with SimulatedPepper(frame_source=camera, link="gigabit") as pepper:
         watchdog = threading.Timer(LIMIT_S, pepper.touch_head)
         watchdog.start()
         try:
             status = main(["record", "--exercise", "squat", "--robot", pepper.url, "--model", str(model),
-                           "--json"])
+                           "--camera-resolution", "vga", "--json"])
         finally:
             watchdog.cancel()
         said = [c.args[0] for c in pepper.calls_to("ALTextToSpeech") if c.method in ("say", "say_in_language")]
-        subscribed = {c.args[0] for c in pepper.calls_to("ALVideoDevice", "getImageRemote")}
-        released = {c.args[0] for c in pepper.calls_to("ALVideoDevice", "unsubscribe")}
         subscriptions = pepper.calls_to("ALVideoDevice", "subscribeCamera")
+        left_subscribed = dict(pepper.camera_subscribers)
+        tablet = [c.args[0] for c in pepper.calls_to("ALTabletService") if c.method in ("showWebview", "loadUrl")]
     out = capsys.readouterr()
     assert status == 0, out.err
     result = json.loads(out.out)
@@ -70,7 +70,8 @@ def test_live_recording_counts_the_reps_aloud_and_learns_the_exercise(tmp_path: 
     # CPU hog, places a wrist differently from rep to rep (gwr.demonstration: a joint vs a body part)
     assert live["states"][-1] == "idle" and ({"consistent", "inconsistent"} & set(live["states"])), live["states"]
     assert max(result["part_spread_px"].values()) <= result["consistency_max_px"]
-    assert len(subscriptions) == 1 and subscribed and subscribed == released  # no camera subscription left
+    assert len(subscriptions) == 1 and left_subscribed == {}  # one camera feed, released at the end
+    assert tablet and live["camera"]["frames"] > 0  # the live view was shown on the tablet
     assert load_model(model).exercises_ == ["squat"] and result["created"] is True
     # the learnt rep lasts about the person's 2.5 s of motion
     used = next(r for r in result["reps"] if r["index"] == result["rep_used"]["index"])
@@ -78,9 +79,10 @@ def test_live_recording_counts_the_reps_aloud_and_learns_the_exercise(tmp_path: 
 
 
 def test_a_head_touch_ends_the_recording_with_what_was_recorded(tmp_path: Path, capsys) -> None:
+    """Over the simulated Wi-Fi: the camera's resolution measured (auto), about 11 frames a second."""
     camera, _ = squatting_camera()
     model = tmp_path / "coach.npz"
-    with SimulatedPepper(frame_source=camera) as pepper:
+    with SimulatedPepper(frame_source=camera, link="wifi") as pepper:
         def touch_after_two_counts() -> None:
             deadline = time.monotonic() + LIMIT_S
             while time.monotonic() < deadline:
@@ -94,12 +96,14 @@ def test_a_head_touch_ends_the_recording_with_what_was_recorded(tmp_path: Path, 
         status = main(["record", "--exercise", "squat", "--robot", pepper.url, "--model", str(model), "--json",
                        "--reps", "5"])
         toucher.join(timeout=5)
+        left_subscribed = dict(pepper.camera_subscribers)
     out = capsys.readouterr()
     assert status == 0, out.err
     live = json.loads(out.out)["live"]
     assert live["stopped_by"] is not None and live["stopped_by"].startswith("touch")
     assert live["reps_counted"] >= 2 and live["reps_asked"] == 5
     assert "check" in live["states"] and live["states"][-1] == "idle"
+    assert left_subscribed == {} and 8.0 <= live["camera"]["fps"] <= 12.0, live["camera"]
 
 
 def test_a_robot_that_cannot_be_reached_is_one_line_and_no_model(tmp_path: Path, capsys) -> None:
