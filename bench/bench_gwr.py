@@ -87,11 +87,14 @@ def bench_training(X: np.ndarray, repeats: int, naive_repeats: int) -> dict[str,
         out[name] = {**summary(times), "n_nodes": model.n_nodes_, "n_insertions": model.n_insertions_}
     # The loop and the fast fit alternate, so that a change of machine load during the run
     # (other processes) weighs on both sides of the ratio alike.
+    # Both fit the same poses: (n, 25, 2), which SubnodeGWR takes as they are (with confidences it
+    # would smooth them first).
+    poses = X[..., :2]
     naive_times, fast_times = [], []
     for _ in range(naive_repeats):
-        t, naive = timed(lambda: NaiveGWR(GWRParams()).fit(X), 1)
+        t, naive = timed(lambda: NaiveGWR(GWRParams()).fit(poses), 1)
         naive_times += t
-        t, fast = timed(lambda: SubnodeGWR().fit(X), 2)
+        t, fast = timed(lambda: SubnodeGWR().fit(poses), 2)
         fast_times += t
     same = np.array_equal(np.array(naive.trajectory), fast.trajectories_["squat"])
     out["naive_loop_subnode"] = {**summary(naive_times), "n_nodes": naive.n_nodes(),
