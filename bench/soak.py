@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from behaviours.loader import load_behaviour
-from controller.commands.simulate import run_simulation
+from controller.simulation import run_simulation
 from gwr.messages import key
 from gwr.store import atomic_write_bytes
 from sim.scenario import parse_scenario

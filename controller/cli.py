@@ -3,7 +3,7 @@
 Each module in :mod:`controller.commands` contributes one sub-command through
 ``register(subparsers)``; the parser sets ``func`` to a callable taking the parsed
 arguments and returning an exit status. Errors a user can fix are raised as
-:class:`UsageError` (or ``ValueError``/``OSError`` from the loaders) and printed as one
+:class:`~controller.errors.UsageError` (or ``ValueError``/``OSError`` from the loaders) and printed as one
 line, exit status 2, never a traceback.
 """
 from __future__ import annotations
@@ -16,12 +16,11 @@ import sys
 from collections.abc import Sequence
 
 from controller import commands
+from controller.errors import UsageError
+
+__all__ = ["UsageError", "build_parser", "main"]
 
 logger = logging.getLogger(__name__)
-
-
-class UsageError(Exception):
-    """A problem with the user's input: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,8 +51,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # ``python -m controller.cli``: this file runs as ``__main__``, the commands raise the UsageError
-    # of ``controller.cli``; run that module's main so that it is the class caught
-    from controller.cli import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -12,3 +12,11 @@ def coaching_model(params: GWRParams | None = None, seed: int | None = SEED) -> 
     (``selection="user"``) and learns when any joint of their first frame would be red
     (``learning_trigger="any_joint"``)."""
     return SubnodeGWR(params or GWRParams(), random_state=seed, selection="user", learning_trigger="any_joint")
+
+
+def simulated_expert_model(avatar: str = "01", params: GWRParams | None = None) -> SubnodeGWR:
+    """The coach's model trained on the correct performance of a simulated avatar (a fraction of a
+    second): the model of a session given none. Only then is the simulated world loaded."""
+    from sim.dataset import generate  # noqa: PLC0415 - a session given a model never loads sim/
+
+    return coaching_model(params).fit(generate(avatar, "correct"))

@@ -5,7 +5,7 @@ import argparse
 
 from adapters.naoqi_link import split_url, url_host
 from adapters.netaddr import tablet_host
-from controller.cli import UsageError
+from controller.errors import UsageError
 
 
 def add_robot_arguments(p: argparse.ArgumentParser) -> None:

@@ -301,6 +301,10 @@ class CoachSession:
         last = recent[-1]
         return last.dominant if last.dominant in persistent else persistent[0]
 
+    def waits_for(self, trigger: str) -> bool:
+        """The active state (or one of its parents) answers ``trigger``: what the session waits for now."""
+        return trigger in self.machine.answers()
+
     @property
     def running(self) -> bool:
         """The session has started and not yet ended."""

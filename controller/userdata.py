@@ -14,7 +14,7 @@ import logging
 from pathlib import Path
 
 from behaviours.schema import Behaviour
-from controller.cli import UsageError
+from controller.errors import UsageError
 from controller.session import RepRecord, SessionRecord, main_issue
 from gwr.body25 import GROUPS
 from gwr.clock import utc_now

@@ -84,6 +84,12 @@ class Pose:
             out.append(triple)
         return cls(seq=seq, stamp=stamp, width=width, height=height, keypoints=out)
 
+    @classmethod
+    def of(cls, seq: int, stamp: float, keypoints: Any, width: int, height: int) -> "Pose":
+        """The pose a camera or a replay publishes: ``keypoints`` (25, 3) rounded to a thousandth of a pixel."""
+        return cls(seq=int(seq), stamp=float(stamp), width=int(width), height=int(height),
+                   keypoints=[[round(float(v), 3) for v in kp] for kp in keypoints])
+
     def to_dict(self) -> dict[str, Any]:
         return {"seq": self.seq, "stamp": self.stamp, "width": self.width, "height": self.height,
                 "keypoints": self.keypoints}

@@ -14,7 +14,7 @@ import pytest
 from adapters.robot import ARM_JOINTS
 from behaviours.loader import load_behaviour
 from controller.cli import main
-from controller.commands.simulate import run_simulation
+from controller.simulation import run_simulation
 from gwr.body25 import GROUPS
 from sim.scenario import load_scenario, parse_scenario
 

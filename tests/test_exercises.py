@@ -13,7 +13,7 @@ import pytest
 from adapters.memory_bus import InMemoryBus
 from adapters.robot import FakeRobot
 from behaviours.loader import check_behaviour, default_behaviour_path, load_behaviour
-from controller.commands.simulate import run_simulation
+from controller.simulation import run_simulation
 from controller.session import CoachSession
 from gwr.messages import key
 from gwr.profiles import enrolled_in

@@ -24,7 +24,8 @@ from adapters.openpose import write_sequence
 from behaviours.loader import load_behaviour
 from behaviours.schema import Behaviour, Timeout
 from controller.cli import main
-from controller.commands.simulate import run_simulation, train_model
+from controller.models import simulated_expert_model
+from controller.simulation import run_simulation
 from gwr.store import load_profile, profile_subnodes, save_model, save_profile
 from sim.dataset import generate
 from sim.pepper import SimulatedPepper
@@ -167,7 +168,7 @@ def test_sigint_ends_coach_simulate_with_farewell_restore_and_report(tmp_path: P
 def replay(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A model, a known user's profile and an OpenPose folder: standing, then two reps."""
     root = tmp_path_factory.mktemp("replay")
-    model = train_model("01")
+    model = simulated_expert_model("01")
     model_path = save_model(model, root / "model.npz")
     model.learn_user("kim", generate("07", "correct"), force=True)
     save_profile(root / "profiles" / "kim.npz", "kim", profile_subnodes(model, "kim"), [])

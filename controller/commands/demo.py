@@ -6,7 +6,8 @@ import logging
 from pathlib import Path
 
 from behaviours.loader import load_behaviour
-from controller.commands.simulate import add_common, report_and_exit, run_simulation
+from controller.host import report_and_exit
+from controller.simulation import add_simulation_options, run_simulation
 from controller.userdata import data_dir_of
 from sim.scenario import DEFAULT_SCENARIO, load_scenario
 
@@ -19,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "controller over loopback Zenoh, runs the default script (a new user, a "
                                    "baseline, five reps of which two carry errors) and writes DIR/report.json "
                                    "and DIR/report.html.")
-    add_common(p, out_default="out/demo")
+    add_simulation_options(p, out_default="out/demo")
     p.set_defaults(func=run)
 
 

@@ -14,7 +14,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from controller.cli import UsageError
+from controller.errors import UsageError
 from controller.progress import progress_page
 from controller.report import reports_of
 from gwr.history import History, UserHistory

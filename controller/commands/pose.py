@@ -15,7 +15,7 @@ from pathlib import Path
 from adapters.openpose import write_sequence
 from adapters.pose_estimator import make_estimator
 from adapters.video import FRAME_SIZE, estimate_all, open_frames
-from controller.cli import UsageError
+from controller.errors import UsageError
 
 logger = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ The tablet page is served on the address facing the robot (:mod:`adapters.netadd
 per-session token; on a robot without ``ALTabletService``, or whose tablet has no Wi-Fi to reach
 it, the session goes on with speech and gestures, and says so.
 
-SIGINT/SIGTERM end the session as a head touch does (``coach simulate``'s :class:`StopSignals`):
+SIGINT/SIGTERM end the session as a head touch does (:class:`controller.host.StopSignals`):
 farewell, tablet hidden, the robot's awareness and autonomous life restored, profile and report
 written; exit status 0 after SIGTERM, 130 after SIGINT.
 """
@@ -21,6 +21,7 @@ import argparse
 import asyncio
 import logging
 import time
+from contextlib import AsyncExitStack
 from pathlib import Path
 from typing import Any
 
@@ -36,22 +37,24 @@ from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotConnectionError, Robo
 from adapters.tablet import TabletServer
 from adapters.zenoh_config import default_config
 from behaviours.loader import load_behaviour
-from controller.cli import UsageError
-from controller.commands.simulate import (
+from behaviours.schema import Behaviour
+from controller.errors import UsageError
+from controller.host import (
     InProcessService,
-    SimClock,
+    Place,
     StopSignals,
     coach,
-    finish,
+    conclude,
+    open_session,
+    release,
     report_and_exit,
-    train_model,
+    undo_later,
     wait_for_service,
 )
-from controller.liveview import LiveView
+from controller.models import simulated_expert_model
 from controller.robot_args import add_robot_arguments, check_robot_args
-from controller.session import CoachSession
-from controller.userdata import add_user_data_options, data_dir_of, save_history, session_exercise
-from gwr.messages import key
+from controller.userdata import add_user_data_options, data_dir_of, session_exercise
+from gwr.messages import Pose, key
 from gwr.profiles import enrolled_in
 from gwr.store import load_model
 from gwr.subnode import SubnodeGWR, check_user_id
@@ -107,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--camera-resolution: {exc}") from None
     _, args.tablet_host = check_robot_args(args)
     behaviour = load_behaviour(args.behaviour)
-    model = load_model(args.model) if args.model is not None else train_model("01")
+    model = load_model(args.model) if args.model is not None else simulated_expert_model("01")
     args.exercise = session_exercise(args.exercise, behaviour, model)
     kind, source = _pose_source(args)
     try:
@@ -119,64 +122,52 @@ def run(args: argparse.Namespace) -> int:
             source.close()
 
 
-async def _run(args: argparse.Namespace, behaviour: Any, model: SubnodeGWR, kind: str, source: Any) -> dict[str, Any]:
+async def _run(args: argparse.Namespace, behaviour: Behaviour, model: SubnodeGWR, kind: str,
+               source: Any) -> dict[str, Any]:
     started = time.monotonic()
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    place = Place(args.out, data_dir_of(args), args.exercise, "run")
+    place.out.mkdir(parents=True, exist_ok=True)
     loop = asyncio.get_running_loop()
     robot_id = args.robot_id
-    enrolled = enrolled_in(data_dir_of(args), args.user, args.exercise)
-    service_bus = bus = service = tablet = feed = None
-    robot = NaoqiRobot(args.robot, camera_resolution=args.camera_resolution)
-    tasks: list[asyncio.Task[Any]] = []
-    with StopSignals() as signals:
+    enrolled = enrolled_in(place.data_dir, args.user, args.exercise)
+    async with AsyncExitStack() as stack:
+        signals = stack.enter_context(StopSignals())
+        robot = NaoqiRobot(args.robot, camera_resolution=args.camera_resolution)
+        undo_later(stack, "robot", robot.close)
         try:
-            try:
-                await robot.connect()
-            except Exception as exc:  # noqa: BLE001 - any failure to reach the robot is one line for the user
-                raise OSError(f"--robot {redact_url(args.robot)}: {exc}") from None
-            await robot.prepare()
-            tablet_note = await _tablet_problem(robot, args.tablet_host)
-            if tablet_note is None:
-                tablet = TabletServer(host=args.tablet_host).start()
-            service_bus = ZenohBus(default_config())
-            bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
-            service = InProcessService(service_bus, model, robot_id, data_dir_of(args), SimClock(1.0))
-            service.up()
-            await wait_for_service(bus, robot_id)
-            feed = FrameFeed(robot).start() if kind == "camera" or tablet is not None else None
-            view = LiveView(bus, tablet, feed, robot_id=robot_id).start()
-            session = CoachSession(behaviour, robot, bus, robot_id=robot_id, user=args.user, exercise=args.exercise,
-                                   enrolled=enrolled, tablet_url=tablet.url if tablet is not None else None,
-                                   on_view=view.update)
-            signals.session = session
-            tasks.append(loop.create_task(service.tick_forever()))
-            publish = loop.create_task(_camera(bus, robot_id, feed, source) if kind == "camera"
-                                       else _replay(bus, robot_id, source))
-            tasks.append(publish)
-            publish.add_done_callback(lambda t: not t.cancelled() and session.running
-                                      and session.request_stop("poses ended"))
-            record = await coach(session, view, robot, tasks, SESSION_TIMEOUT_S)
-            signals.session = None
-            await robot.close()
-            await service.close()  # the profile is flushed before the report is written
-            history = save_history(data_dir_of(args), record, "run")
-            camera = {**robot.camera.report(), **(feed.stats() if feed is not None else {})}
-            return finish(out, record, view, model, started, robot=redact_url(args.robot), pose_source=kind,
-                          history=history and str(history), stopped_by=signals.received, camera=camera,
-                          tablet_page=_tablet_report(tablet, args.tablet_host, tablet_note),
-                          robot_settings={"problems": list(robot.autonomy.problems)})
-        finally:
-            if feed is not None:
-                await feed.stop()
-            await robot.close()
-            if service is not None:
-                await service.close()
-            for closing in (bus, service_bus):
-                if closing is not None:
-                    closing.close()
-            if tablet is not None:
-                tablet.stop()
+            await robot.connect()
+        except Exception as exc:  # noqa: BLE001 - any failure to reach the robot is one line for the user
+            raise OSError(f"--robot {redact_url(args.robot)}: {exc}") from None
+        await robot.prepare()
+        tablet_note = await _tablet_problem(robot, args.tablet_host)
+        tablet = None
+        if tablet_note is None:
+            tablet = TabletServer(host=args.tablet_host).start()
+            undo_later(stack, "tablet", tablet.stop)
+        service_bus = ZenohBus(default_config())
+        undo_later(stack, "service bus", service_bus.close)
+        bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
+        undo_later(stack, "controller bus", bus.close)
+        service = InProcessService(service_bus, model, robot_id, place.data_dir)
+        undo_later(stack, "feedback service", service.close)
+        service.up()
+        await wait_for_service(bus, robot_id)
+        feed = None
+        if kind == "camera" or tablet is not None:
+            feed = FrameFeed(robot).start()
+            undo_later(stack, "camera feed", feed.stop)
+        wiring = open_session(behaviour, place, robot=robot, bus=bus, service=service, tablet=tablet, feed=feed,
+                              signals=signals, robot_id=robot_id, user=args.user, enrolled=enrolled)
+        session = wiring.session
+        publish = wiring.run_beside(_camera(bus, robot_id, feed, source) if kind == "camera"
+                                    else _replay(bus, robot_id, source))
+        publish.add_done_callback(lambda t: not t.cancelled() and session.running
+                                  and session.request_stop("poses ended"))
+        record = await coach(wiring, SESSION_TIMEOUT_S)
+        await release(wiring)
+        return conclude(wiring, place, record, model, started, robot=redact_url(args.robot), pose_source=kind,
+                        tablet_page=_tablet_report(tablet, args.tablet_host, tablet_note),
+                        robot_settings={"problems": list(robot.autonomy.problems)})
 
 
 async def _tablet_problem(robot: NaoqiRobot, host: str) -> str | None:
@@ -206,9 +197,7 @@ def _tablet_report(tablet: TabletServer | None, host: str, note: str | None) -> 
 
 def _pose_message(seq: int, keypoints: np.ndarray, stamp: float | None = None) -> dict[str, Any]:
     """``stamp``: when the frame was taken (now when not given); the service follows reps by it."""
-    return {"seq": seq, "stamp": time.monotonic() if stamp is None else stamp,
-            "width": FRAME_WIDTH, "height": FRAME_HEIGHT,
-            "keypoints": [[round(float(v), 3) for v in kp] for kp in keypoints]}
+    return Pose.of(seq, time.monotonic() if stamp is None else stamp, keypoints, FRAME_WIDTH, FRAME_HEIGHT).to_dict()
 
 
 async def _replay(bus: ZenohBus, robot_id: str, poses: np.ndarray) -> None:
