@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from gwr.body25 import BONES, N_JOINTS
+from gwr.params import FRAME_HEIGHT
 
 logger = logging.getLogger(__name__)
 
@@ -32,7 +33,7 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 def _scale(frame: np.ndarray) -> float:
     """Sizes relative to the paper's 480x320 frame, so a 1280-wide frame gets thicker lines."""
-    return max(1.0, min(frame.shape[0], frame.shape[1]) / 320.0)
+    return max(1.0, min(frame.shape[0], frame.shape[1]) / float(FRAME_HEIGHT))
 
 
 def _check_inputs(

@@ -2,7 +2,8 @@
 
 The controller never imports NAOqi: it holds a :class:`Robot` (``NaoqiRobot`` on a real or simulated
 Pepper, :class:`FakeRobot` in unit tests) and awaits its coroutines from its asyncio loop. Gestures are
-arm-only keyframe specs, checked here once by :func:`validate_gesture` before any backend moves.
+arm-only keyframe specs (:mod:`adapters.gestures`), checked by :func:`validate_gesture` before any
+backend moves. Frames are the paper's 480x320 (``FRAME_WIDTH`` x ``FRAME_HEIGHT``, :mod:`gwr.params`).
 """
 
 from __future__ import annotations
@@ -10,11 +11,8 @@ from __future__ import annotations
 import abc
 import asyncio
 import logging
-import math
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from itertools import pairwise
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -22,11 +20,22 @@ if TYPE_CHECKING:
 
 import numpy as np
 
-logger = logging.getLogger(__name__)
+from adapters.gestures import (
+    ARM_JOINT_LIMITS,
+    ARM_JOINTS,
+    GESTURE_ANIMATION_PREFIX,
+    Gesture,
+    GestureError,
+    validate_gesture,
+)
+from gwr.params import FRAME_HEIGHT, FRAME_WIDTH
 
-FRAME_WIDTH = 480
-"""Width of the frames the robot hands out: the paper's 480x320 camera frame."""
-FRAME_HEIGHT = 320
+__all__ = ["ARM_JOINTS", "ARM_JOINT_LIMITS", "BODY_LANGUAGE_MODES", "FRAME_HEIGHT", "FRAME_WIDTH",
+           "GESTURE_ANIMATION_PREFIX", "HEAD_TOUCH_KEYS", "FakeRobot", "Gesture", "GestureError", "Robot",
+           "RobotConnectionError", "RobotError", "TouchCallback", "check_body_language", "grey_frame",
+           "validate_gesture", "validate_url"]
+
+logger = logging.getLogger(__name__)
 
 TouchCallback = Callable[[str], None]
 """Called on the event loop with the sensor name (e.g. ``"FrontTactilTouched"``) when it is pressed."""
@@ -37,125 +46,12 @@ HEAD_TOUCH_KEYS = ("FrontTactilTouched", "MiddleTactilTouched", "RearTactilTouch
 BODY_LANGUAGE_MODES = ("disabled", "random", "contextual")
 """ALAnimatedSpeech ``bodyLanguageMode`` values; ``"disabled"`` keeps the body still while speaking."""
 
-# Pepper arm joints and their limits in radians (Aldebaran Pepper joint documentation).
-ARM_JOINT_LIMITS: dict[str, tuple[float, float]] = {
-    "LShoulderPitch": (-2.0857, 2.0857),
-    "LShoulderRoll": (0.0087, 1.5620),
-    "LElbowYaw": (-2.0857, 2.0857),
-    "LElbowRoll": (-1.5620, -0.0087),
-    "LWristYaw": (-1.8239, 1.8239),
-    "LHand": (0.0, 1.0),
-    "RShoulderPitch": (-2.0857, 2.0857),
-    "RShoulderRoll": (-1.5620, -0.0087),
-    "RElbowYaw": (-2.0857, 2.0857),
-    "RElbowRoll": (0.0087, 1.5620),
-    "RWristYaw": (-1.8239, 1.8239),
-    "RHand": (0.0, 1.0),
-}
-ARM_JOINTS = tuple(ARM_JOINT_LIMITS)
-
-GESTURE_ANIMATION_PREFIX = "animations/Stand/Gestures/"
-"""Named ALAnimationPlayer animations allowed by :func:`validate_gesture` (upper-body gestures)."""
-
-
 class RobotError(RuntimeError):
     """A robot call failed (the robot refused it or it could not be delivered)."""
 
 
 class RobotConnectionError(RobotError):
     """The robot could not be reached, or the link dropped while a call was under way."""
-
-
-class GestureError(ValueError):
-    """A gesture spec is malformed or moves something other than the arms."""
-
-
-@dataclass(frozen=True)
-class Gesture:
-    """A validated arm gesture: keyframes for ``ALMotion.angleInterpolation``, or a named animation."""
-
-    names: tuple[str, ...] = ()
-    angles: tuple[tuple[float, ...], ...] = ()
-    times: tuple[tuple[float, ...], ...] = ()
-    animation: str | None = None
-
-    @property
-    def duration(self) -> float:
-        """Seconds until the last keyframe (0 for a named animation, whose length NAOqi knows)."""
-        return max((t[-1] for t in self.times), default=0.0)
-
-
-def _number_list(value: Any, what: str) -> tuple[float, ...]:
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = [value]
-    if not isinstance(value, Sequence) or isinstance(value, str) or not value:
-        raise GestureError(f"gesture: {what} must be a non-empty list of numbers")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise GestureError(f"gesture: {what} holds {v!r}, expected a finite number")
-        out.append(float(v))
-    return tuple(out)
-
-
-def validate_gesture(spec: Mapping[str, Any] | Gesture) -> Gesture:
-    """Check a gesture spec and return it normalised; raise :class:`GestureError` naming the problem.
-
-    ``spec`` is ``{"names": [arm joints], "angles": [[rad, ...], ...], "times": [[s, ...], ...]}``
-    (absolute angles, strictly increasing positive times, one list per joint) or
-    ``{"animation": "animations/Stand/Gestures/..."}``. Non-arm joints are refused, so a gesture can
-    never move the head (and with it the camera) or the base.
-    """
-    if isinstance(spec, Gesture):
-        if spec.animation is not None:
-            spec = {"animation": spec.animation}
-        else:
-            spec = {"names": spec.names, "angles": spec.angles, "times": spec.times}
-    if not isinstance(spec, Mapping):
-        raise GestureError(f"gesture: expected a mapping, got {type(spec).__name__}")
-    if "animation" in spec:
-        extra = set(spec) - {"animation"}
-        name = spec["animation"]
-        if extra:
-            raise GestureError(f"gesture: 'animation' cannot be combined with {sorted(extra)}")
-        if not isinstance(name, str) or not name.startswith(GESTURE_ANIMATION_PREFIX):
-            raise GestureError(f"gesture: animation {name!r} must start with {GESTURE_ANIMATION_PREFIX!r}")
-        return Gesture(animation=name)
-    missing = [k for k in ("names", "angles", "times") if k not in spec]
-    if missing:
-        raise GestureError(f"gesture: missing field(s) {missing}")
-    names = spec["names"]
-    if isinstance(names, str):
-        names = [names]
-    if not isinstance(names, Sequence) or not names or not all(isinstance(n, str) for n in names):
-        raise GestureError("gesture: names must be a non-empty list of joint names")
-    not_arm = [n for n in names if n not in ARM_JOINT_LIMITS]
-    if not_arm:
-        raise GestureError(f"gesture: {not_arm} are not arm joints (allowed: {', '.join(ARM_JOINTS)})")
-    if len(set(names)) != len(names):
-        raise GestureError(f"gesture: names repeat a joint: {list(names)}")
-    angles, times = spec["angles"], spec["times"]
-    if len(names) == 1 and angles and not isinstance(angles[0], Sequence):
-        angles, times = [angles], [times]
-    if not isinstance(angles, Sequence) or len(angles) != len(names):
-        raise GestureError(f"gesture: angles must hold one list per joint ({len(names)})")
-    if not isinstance(times, Sequence) or len(times) != len(names):
-        raise GestureError(f"gesture: times must hold one list per joint ({len(names)})")
-    out_a, out_t = [], []
-    for name, a_list, t_list in zip(names, angles, times):
-        a = _number_list(a_list, f"angles of {name}")
-        t = _number_list(t_list, f"times of {name}")
-        if len(a) != len(t):
-            raise GestureError(f"gesture: {name} has {len(a)} angles but {len(t)} times")
-        if t[0] <= 0 or any(t2 <= t1 for t1, t2 in pairwise(t)):
-            raise GestureError(f"gesture: times of {name} must be positive and strictly increasing, got {list(t)}")
-        low, high = ARM_JOINT_LIMITS[name]
-        bad = [v for v in a if not low <= v <= high]
-        if bad:
-            raise GestureError(f"gesture: {name} angle {bad[0]:.4f} rad outside [{low}, {high}]")
-        out_a.append(a)
-        out_t.append(t)
-    return Gesture(tuple(names), tuple(out_a), tuple(out_t))
 
 
 def check_body_language(mode: str) -> str:

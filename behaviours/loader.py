@@ -21,13 +21,13 @@ from typing import Any
 
 import yaml
 
+from adapters.gestures import joint_problem, track_problems
 from behaviours.schema import (
-    ARM_JOINT_LIMITS,
     HISTORY,
-    NON_ARM_JOINTS,
     PLACEHOLDERS,
     SEPARATOR,
     Behaviour,
+    COACHING_TYPES,
     BehaviourError,
     Coaching,
     Gesture,
@@ -36,9 +36,9 @@ from behaviours.schema import (
     StateSpec,
     Timeout,
     TransitionSpec,
+    coaching_problem,
     placeholders_of,
 )
-from gwr.subnode import check_exercise
 
 logger = logging.getLogger(__name__)
 
@@ -47,8 +47,6 @@ _IDENT = re.compile(r"^[a-z][a-z0-9_]*$")
 _TOP_FIELDS = ("name", "initial", "languages", "coaching", "triggers", "conditions", "phrases",
                "gestures", "states")
 _STATE_FIELDS = ("description", "say", "gesture", "timeout", "on", "initial", "states", "history")
-_COACHING_TYPES = {"reps": int, "praise_every": int, "correct_after": int, "issue_fraction": float,
-                   "language": str, "exercise": str}
 
 
 def default_behaviour_path() -> Path:
@@ -121,14 +119,6 @@ def _line_of(container: Any, key: Any, default: int) -> int:
     return default
 
 
-def _exercise_problem(name: str) -> str | None:
-    try:
-        check_exercise(name)
-    except ValueError as exc:
-        return str(exc)
-    return None
-
-
 def _names(values: Any) -> str:
     return ", ".join(str(v) for v in values) or "none"
 
@@ -190,26 +180,15 @@ class _Checker:
 
     def coaching(self, doc: _Map, languages: tuple[str, ...]) -> Coaching:
         node = self.mapping(doc.get("coaching"), "coaching", _line_of(doc, "coaching", doc.line))
-        self.fields(node, tuple(_COACHING_TYPES), "coaching")
+        self.fields(node, tuple(COACHING_TYPES), "coaching")
         values: dict[str, Any] = {}
-        for key, kind in _COACHING_TYPES.items():
-            if key not in node:
-                continue
-            value, line = node[key], _line_of(node, key, node.line)
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, kind) or isinstance(value, bool):
-                self.report(line, f"coaching '{key}' must be {kind.__name__}, got {value!r}")
-            elif kind is int and value < 1:
-                self.report(line, f"coaching '{key}'={value} must be at least 1")
-            elif key == "issue_fraction" and not 0.0 < value <= 1.0:
-                self.report(line, f"coaching 'issue_fraction'={value} must lie in (0, 1]")
-            elif key == "language" and languages and value not in languages:
-                self.report(line, f"coaching language '{value}' is not declared (languages: {_names(languages)})")
-            elif key == "exercise" and (problem := _exercise_problem(value)):
-                self.report(line, f"coaching {problem}")
-            else:
-                values[key] = value
+        for key in COACHING_TYPES:
+            if key in node:
+                value, problem = coaching_problem(key, node[key], languages)
+                if problem is None:
+                    values[key] = value
+                else:
+                    self.report(_line_of(node, key, node.line), f"coaching '{key}' {problem}")
         return Coaching(**values)
 
     def phrases(self, doc: _Map, languages: tuple[str, ...]) -> dict[str, Phrase]:
@@ -269,48 +248,26 @@ class _Checker:
                 angles.append(track[0])
                 times.append(track[1])
             if ok and names:
-                found[name] = Gesture(name, tuple(names), tuple(angles), tuple(times),
-                                      self.text(body, "description", "gesture", "") or "", line)
+                found[name] = Gesture(tuple(names), tuple(angles), tuple(times), name=name,
+                                      description=self.text(body, "description", "gesture", "") or "")
         return found
 
     def track(self, gesture: str, joint: Any, keys: Any, line: int) -> tuple[tuple[float, ...], ...] | None:
-        """One joint's keyframes: arm joint only, angles within Pepper's limits, times increasing."""
+        """One joint's keyframes, checked by the robot's rules (:func:`adapters.gestures.track_problems`)."""
         where = f"gesture '{gesture}' joint '{joint}'"
-        if joint not in ARM_JOINT_LIMITS:
-            why = ("moves a non-arm joint; gestures are arm-only because the camera is in the head"
-                   if joint in NON_ARM_JOINTS else "is not a Pepper arm joint")
-            self.report(line, f"{where} {why} (arm joints: {_names(ARM_JOINT_LIMITS)})")
+        why = joint_problem(joint)
+        if why is not None:
+            self.report(line, f"{where} {why}")
             return None
         keys = self.mapping(keys, where, line)
         self.fields(keys, ("angles", "times"), where)
         angles, times = keys.get("angles"), keys.get("times")
-        numbers = (int, float)
-        if not (isinstance(angles, list) and isinstance(times, list) and angles
-                and all(isinstance(v, numbers) and not isinstance(v, bool) for v in angles + times)):
-            self.report(line, f"{where} needs 'angles' (radians) and 'times' (seconds): non-empty lists of numbers")
-            return None
-        if len(angles) != len(times):
-            self.report(line, f"{where} has {len(angles)} angles but {len(times)} times")
-            return None
-        low, high, speed = ARM_JOINT_LIMITS[joint]
-        good = True
-        for angle in angles:
-            if not (math.isfinite(angle) and low <= angle <= high):
-                self.report(line, f"{where} angle {angle} is outside Pepper's range [{low}, {high}] rad")
-                good = False
-        previous = 0.0
-        for index, t in enumerate(times):
-            if not (math.isfinite(t) and t > previous):
-                self.report(line, f"{where} times must be positive and strictly increasing, "
-                                  f"got {t} after {previous}")
-                good = False
-                break
-            if index and abs(angles[index] - angles[index - 1]) / (t - previous) > speed:
-                self.report(line, f"{where} moves faster than Pepper's {speed} rad/s between "
-                                  f"t={previous} and t={t}")
-                good = False
-            previous = t
-        return (tuple(map(float, angles)), tuple(map(float, times))) if good else None
+        if not isinstance(angles, list) or not isinstance(times, list):
+            angles, times = [], []
+        problems = track_problems(joint, angles, times)
+        for problem in problems:
+            self.report(line, f"{where} {problem}")
+        return None if problems else (tuple(map(float, angles)), tuple(map(float, times)))
 
     def states(self, doc: _Map) -> dict[str, tuple[_Map, int, str | None]]:
         """First pass: the tree of names (body, line, parent); transitions come once all names are known."""

@@ -4,8 +4,8 @@ A behaviour (``behaviours/squat_coach.yaml``) is data a designer edits: nested s
 the triggers each state answers, per-state timeouts, what Pepper says (several phrasings
 per key and language) and the arm-only gesture that goes with it. This module holds the
 frozen dataclasses the loader (:mod:`behaviours.loader`) produces and the fixed
-vocabularies the project's code implements: the placeholders a session fills in and the
-joints a gesture may move, with Pepper's joint limits.
+vocabularies the project's code implements: the placeholders a session fills in; the
+joints a gesture may move and their limits are the robot's (:mod:`adapters.gestures`).
 
 State names are joined with :data:`SEPARATOR` (``"_"``, pytransitions' default), so the
 leaf ``rep`` inside ``exercise`` inside ``session`` is ``session_exercise_rep`` and its
@@ -18,6 +18,15 @@ import logging
 import string
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import get_type_hints
+
+from adapters.gestures import ARM_JOINT_LIMITS, NON_ARM_JOINTS, Gesture
+from gwr.subnode import check_exercise
+
+__all__ = ["ARM_JOINT_LIMITS", "FRAGMENTS", "HISTORY", "NON_ARM_JOINTS", "PLACEHOLDERS", "PLURAL_FORMS", "SEPARATOR",
+           "Behaviour", "BehaviourError", "COACHING_TYPES", "Coaching", "Gesture", "Phrase", "Problem", "StateSpec", "Timeout",
+           "TransitionSpec", "coaching_problem", "placeholders_of"]
 
 logger = logging.getLogger(__name__)
 
@@ -54,29 +63,6 @@ A fragment may use the other placeholders but not these three."""
 PLURAL_FORMS: Mapping[int, str] = {0: "zero", 1: "one"}
 """A phrase ``K_one`` (``K_zero``) is said instead of ``K`` when the number ``K`` counts -- its
 ``{remaining}``, else its ``{count}`` -- is 1 (0): "1 squat to do", not "1 squats to do"."""
-
-ARM_JOINT_LIMITS: Mapping[str, tuple[float, float, float]] = {
-    # name: (min rad, max rad, max speed rad/s) -- Pepper (pepper_description URDF, NAOqi 2.x);
-    # the hands take ALMotion's 0 (closed) .. 1 (open).
-    "LShoulderPitch": (-2.0857, 2.0857, 7.33998),
-    "LShoulderRoll": (0.0087, 1.5621, 9.22756),
-    "LElbowYaw": (-2.0857, 2.0857, 7.33998),
-    "LElbowRoll": (-1.5621, -0.0087, 9.22756),
-    "LWristYaw": (-1.8239, 1.8239, 17.3835),
-    "LHand": (0.0, 1.0, 12.56),
-    "RShoulderPitch": (-2.0857, 2.0857, 7.33998),
-    "RShoulderRoll": (-1.5621, -0.0087, 9.22756),
-    "RElbowYaw": (-2.0857, 2.0857, 7.33998),
-    "RElbowRoll": (0.0087, 1.5621, 9.22756),
-    "RWristYaw": (-1.8239, 1.8239, 17.3835),
-    "RHand": (0.0, 1.0, 12.56),
-}
-"""The only joints a gesture may move: the camera is in the head, so head, hip and knee stay still."""
-
-NON_ARM_JOINTS = frozenset({"HeadYaw", "HeadPitch", "HipRoll", "HipPitch", "KneePitch",
-                            "WheelFL", "WheelFR", "WheelB"})
-"""Pepper's other joints, named so a gesture using one gets a precise message."""
-
 
 @dataclass(frozen=True)
 class Problem:
@@ -118,27 +104,6 @@ class Phrase:
         """The phrasing ``choice`` (modulo their number) in ``language``, placeholders filled."""
         options = self.texts[language]
         return options[choice % len(options)].format(**values)
-
-
-@dataclass(frozen=True)
-class Gesture:
-    """An arm-only animation, ready for ``ALMotion.angleInterpolation(names, angles, times, True)``."""
-
-    name: str
-    names: tuple[str, ...]
-    angles: tuple[tuple[float, ...], ...]
-    times: tuple[tuple[float, ...], ...]
-    description: str = ""
-    line: int = 0
-
-    @property
-    def duration(self) -> float:
-        """Seconds until the last keyframe of the slowest joint."""
-        return max((t[-1] for t in self.times if t), default=0.0)
-
-    def interpolation_args(self) -> tuple[list[str], list[list[float]], list[list[float]]]:
-        """``(names, angleLists, timeLists)`` as plain lists for ``angleInterpolation``."""
-        return list(self.names), [list(a) for a in self.angles], [list(t) for t in self.times]
 
 
 @dataclass(frozen=True)
@@ -202,6 +167,34 @@ class Coaching:
     issue_fraction: float = 0.3
     language: str = "en"
     exercise: str = "squat"  # the model's exercise this behaviour coaches
+
+
+COACHING_TYPES: Mapping[str, type] = MappingProxyType(get_type_hints(Coaching))
+"""Each coaching field and its type: what a behaviour file's (or a script's) ``coaching:`` may set."""
+
+
+def coaching_problem(key: str, value: object, languages: tuple[str, ...] = ()) -> tuple[object, str | None]:
+    """A coaching field's value as the session uses it (an integer where a number is wanted becomes a
+    float) and what is wrong with it, said after the field's name (None: nothing). The ranges:
+    counts at least 1, ``issue_fraction`` in (0, 1], a ``language`` of ``languages`` (when given),
+    an ``exercise`` that is a plain identifier."""
+    kind = COACHING_TYPES[key]
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kind) or isinstance(value, bool):
+        return value, f"must be {kind.__name__}, got {value!r}"
+    if kind is int and value < 1:
+        return value, f"must be at least 1, got {value}"
+    if key == "issue_fraction" and not 0.0 < value <= 1.0:
+        return value, f"must lie in (0, 1], got {value}"
+    if key == "language" and languages and value not in languages:
+        return value, f"'{value}' is not declared (languages: {', '.join(languages)})"
+    if key == "exercise":
+        try:
+            check_exercise(value)
+        except ValueError as exc:
+            return value, f"is not usable: {exc}"
+    return value, None
 
 
 @dataclass(frozen=True)

@@ -620,8 +620,7 @@ class CoachSession:
             if gesture is not None:
                 g = self.behaviour.gestures[gesture]
                 self.record.gestures.append({"name": gesture, "state": state, "joints": list(g.names)})
-                names, angles, times = g.interpolation_args()
-                jobs.append(self.robot.gesture({"names": names, "angles": angles, "times": times}))
+                jobs.append(self.robot.gesture(g))
             results = await asyncio.gather(*jobs, return_exceptions=True)
         for result in results:
             if isinstance(result, BaseException):

@@ -5,6 +5,11 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
+FRAME_WIDTH = 480
+"""Width in pixels of the frame poses are measured in: the paper's 480x320 camera frame."""
+FRAME_HEIGHT = 320
+"""Its height in pixels; the feedback thresholds are in pixels of this frame."""
+
 
 @dataclass(frozen=True)
 class GWRParams:
@@ -39,8 +44,8 @@ class GWRParams:
     n_epochs: int = 20
     d_pose_px: float = 5.0
     d_learning_px: float = 15.0
-    width: int = 480
-    height: int = 320
+    width: int = FRAME_WIDTH
+    height: int = FRAME_HEIGHT
     max_shift_px: float = 20.0
     max_roll_deg: float = 5.0
     too_fast_tempo: float = 1.5

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gwr.params import FRAME_HEIGHT, FRAME_WIDTH
+
 logger = logging.getLogger(__name__)
 
 VIEWS: tuple[str, ...] = ("centered", "rotated", "translated", "rotated_translated")
@@ -55,8 +57,8 @@ def get_view(view: str | View) -> View:
 class PinholeCamera:
     """A pinhole at ``(0, height_m, distance_m)`` looking at the avatar, pitched down."""
 
-    width: int = 480
-    height: int = 320
+    width: int = FRAME_WIDTH
+    height: int = FRAME_HEIGHT
     vfov_deg: float = 44.3
     height_m: float = 1.2
     distance_m: float = 3.0

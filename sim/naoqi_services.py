@@ -18,7 +18,7 @@ from urllib.parse import urlsplit
 
 import qi
 
-from adapters.robot import ARM_JOINT_LIMITS
+from adapters.gestures import ARM_JOINTS
 
 if TYPE_CHECKING:
     from sim.pepper import SimulatedPepper
@@ -33,7 +33,7 @@ AUTONOMOUS_ABILITIES = ("AutonomousBlinking", "BackgroundMovement", "BasicAwaren
 HEAD_MOVERS = ("BackgroundMovement", "ListeningMovement", "SpeakingMovement")
 """Autonomous abilities that move the head while Autonomous Life runs (not in "disabled")."""
 HEAD_JOINTS = ("HeadYaw", "HeadPitch")
-BODY_JOINTS = tuple(ARM_JOINT_LIMITS) + HEAD_JOINTS + ("HipRoll", "HipPitch", "KneePitch")
+BODY_JOINTS = ARM_JOINTS + HEAD_JOINTS + ("HipRoll", "HipPitch", "KneePitch")
 WIFI_STATES = ("IDLE", "SCANNING", "DISCONNECTED", "CONNECTED")
 HEAD_TABLET_HOST = "198.18.0.1"  # the head's address on its private link with the tablet
 

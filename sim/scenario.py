@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from behaviours.schema import COACHING_TYPES, coaching_problem
 from gwr.messages import finite_number, short_repr
 from gwr.service import check_robot_id
 from gwr.subnode import check_user_id
@@ -26,7 +27,8 @@ logger = logging.getLogger(__name__)
 DEFAULT_SCENARIO = Path(__file__).with_name("scenarios") / "default.yaml"
 FAULT_KINDS = ("service_down", "naoqi_drop", "person_leaves")
 SERVICE_MODES = ("inprocess", "process")
-COACHING_FIELDS = {"reps": int, "praise_every": int, "correct_after": int, "issue_fraction": float}
+COACHING_FIELDS = tuple(k for k, kind in COACHING_TYPES.items() if kind in (int, float))
+"""The coaching numbers a script may set (the behaviour's language and exercise stay the behaviour's)."""
 _FIELDS = ("name", "robot", "user", "avatar", "new_user", "model_avatar", "fps", "time_scale", "timeout_s", "service",
            "coaching", "enter_shift_m", "baseline", "reps", "step_out", "faults", "jitter_px", "seed",
            "rest_frames", "rep_frames", "reaction_frames")
@@ -156,11 +158,13 @@ def parse_scenario(data: Any, path: str = "<scenario>") -> Scenario:
     coaching = data.get("coaching", {}) or {}
     if not isinstance(coaching, dict):
         c.fail("coaching", "expected a mapping")
+    checked = {}
     for k in coaching:
         if k not in COACHING_FIELDS:
             c.fail(f"coaching.{k}", f"unknown (fields: {', '.join(COACHING_FIELDS)})")
-        _Check(f"{path}: coaching", coaching).number(k, 0, low=0, integer=COACHING_FIELDS[k] is int,
-                                                     strict=k != "issue_fraction")
+        checked[k], problem = coaching_problem(k, coaching[k])
+        if problem is not None:
+            c.fail(f"coaching.{k}", problem)
     step_out = {}
     for i, item in enumerate(_items(c, "step_out")):
         if not isinstance(item, dict):
@@ -176,7 +180,7 @@ def parse_scenario(data: Any, path: str = "<scenario>") -> Scenario:
         avatar=c.choice("avatar", "04", AVATAR_IDS), new_user=new_user,
         model_avatar=c.choice("model_avatar", "01", AVATAR_IDS),
         fps=c.number("fps", 30.0, strict=True), time_scale=c.number("time_scale", 1.0, strict=True),
-        timeout_s=c.number("timeout_s", 60.0, strict=True), service=service, coaching=dict(coaching),
+        timeout_s=c.number("timeout_s", 60.0, strict=True), service=service, coaching=checked,
         enter_shift_m=c.number("enter_shift_m", 0.6, low=-1.0), baseline=c.choice("baseline", "correct", EXECUTIONS),
         reps=tuple(reps), step_out=step_out, faults=tuple(faults), jitter_px=c.number("jitter_px", 0.0),
         seed=c.number("seed", 0, integer=True), rest_frames=c.number("rest_frames", 20, integer=True),

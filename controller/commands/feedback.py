@@ -42,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="the attempt's frame rate (default 30)")
     p.add_argument("--reference-fps", type=float, default=30.0, help="the reference's frame rate (default 30)")
     p.add_argument("--baseline-fps", type=float, default=30.0, help="the baseline's frame rate (default 30)")
-    p.add_argument("--width", type=int, default=480, help="frame width in pixels (default 480)")
-    p.add_argument("--height", type=int, default=320, help="frame height in pixels (default 320)")
+    p.add_argument("--width", type=int, default=GWRParams.width, help="frame width in pixels (default %(default)s)")
+    p.add_argument("--height", type=int, default=GWRParams.height, help="frame height in pixels (default %(default)s)")
     p.add_argument("--flag-fraction", type=float, default=0.1,
                    help="flag a joint in a rep when red in at least this fraction of its frames (default 0.1)")
     p.add_argument("--epochs", type=int, default=GWRParams.n_epochs, help="training epochs")
