@@ -5,6 +5,11 @@
 on the first invalid file. Nothing here raises a traceback on bad input: YAML syntax,
 wrong types, unknown names and unreachable states all become :class:`Problem` lines.
 
+YAML here is read as YAML 1.2 reads booleans (only ``true``/``false``), so ``on:`` stays a name;
+the shipped files still quote it (``"on":``) because YAML 1.1 tools (PyYAML, many editors'
+formatters) read an unquoted ``on`` as ``true``: a file they loaded and wrote back says ``true:``,
+which is reported with that hint, and a file with ``"on":`` survives them unchanged.
+
 Destinations in ``on:`` are looked up like names in nested scopes: the state's own
 children first, then its siblings, then outward up to the top level; a full name such as
 ``session_exercise_rep`` is accepted too, and ``history`` means "back where I came from".
@@ -46,7 +51,8 @@ _NAME = re.compile(r"^[a-z][a-z0-9]*$")
 _IDENT = re.compile(r"^[a-z][a-z0-9_]*$")
 _TOP_FIELDS = ("name", "initial", "languages", "coaching", "triggers", "conditions", "phrases",
                "gestures", "states")
-_STATE_FIELDS = ("description", "say", "gesture", "timeout", "on", "initial", "states", "history")
+_STATE_FIELDS = ("description", "say", "gesture", "done", "on_failure", "rep_feedback", "timeout", "on", "initial",
+                 "states", "history")
 
 
 def default_behaviour_path() -> Path:
@@ -85,6 +91,13 @@ def _construct_map(loader: _LineLoader, node: yaml.MappingNode) -> _Map:
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
         line = key_node.start_mark.line + 1
+        if isinstance(key, bool):
+            word = str(key).lower()
+            loader.duplicates.append((line, f"key '{key_node.value}' is the boolean {word}, not a name: a YAML 1.1 "
+                                            f"tool (PyYAML, many editors) reads an unquoted on:, off:, yes: or no: "
+                                            f"as a boolean and writes it back as {word}:; quote the name, "
+                                            f"e.g. \"on\":"))
+            continue
         if key in result:
             loader.duplicates.append((line, f"duplicate key '{key}' (first at line {result.key_lines[key]})"))
             continue
@@ -308,7 +321,10 @@ class _Checker:
                 transitions=self.transitions(name, body, raw, vocab),
                 history=self.flag(body, "history", name),
                 description=self.text(body, "description", f"state '{name}'", "") or "",
-                line=line)
+                line=line,
+                done=self.reference(body, "done", name, vocab["triggers"], "trigger"),
+                on_failure=self.reference(body, "on_failure", name, vocab["triggers"], "trigger"),
+                rep_feedback=self.flag(body, "rep_feedback", name))
         return specs
 
     def initial_child(self, name: str, body: _Map, line: int, children: tuple[str, ...]) -> str | None:
@@ -416,11 +432,15 @@ class _Checker:
         self.report(line, f"{what} goes to unknown state {to!r} (states: {_names(raw)})")
         return None
 
-    def unanswered_timeouts(self, behaviour: Behaviour) -> None:
+    def unanswered(self, behaviour: Behaviour) -> None:
+        """A trigger the state fires itself (timeout, done, on_failure) must be one it answers."""
         for name, spec in behaviour.states.items():
-            if spec.timeout and spec.timeout.trigger not in behaviour.answers(name):
-                self.report(spec.line, f"state '{name}' timeout fires '{spec.timeout.trigger}' but neither the "
-                                       f"state nor its parents answer it (answers: {_names(behaviour.answers(name))})")
+            fired = (("timeout", spec.timeout.trigger if spec.timeout else None), ("done", spec.done),
+                     ("on_failure", spec.on_failure))
+            for what, trigger in fired:
+                if trigger is not None and trigger not in behaviour.answers(name):
+                    self.report(spec.line, f"state '{name}' {what} fires '{trigger}' but neither the state nor "
+                                           f"its parents answer it (answers: {_names(behaviour.answers(name))})")
 
     def unreachable(self, behaviour: Behaviour) -> None:
         reached = reachable_states(behaviour)
@@ -471,7 +491,7 @@ def check_behaviour(path: str | Path) -> tuple[Behaviour | None, list[Problem]]:
     name = checker.text(doc, "name", "behaviour", Path(file).stem) or Path(file).stem
     behaviour = Behaviour(name, file, initial, languages, states, vocab["triggers"], vocab["conditions"],
                           vocab["phrases"], vocab["gestures"], coaching)
-    checker.unanswered_timeouts(behaviour)
+    checker.unanswered(behaviour)
     checker.unreachable(behaviour)
     if checker.problems:
         return None, sorted(checker.problems, key=lambda p: p.line)

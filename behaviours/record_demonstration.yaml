@@ -45,13 +45,13 @@ conditions:
 states:
   idle:
     description: waiting for the recording to start
-    on:
+    "on":
       start: recording
 
   recording:
     description: the expert in front of Pepper, from greeting to the last repetition
     initial: greet
-    on:
+    "on":
       stop: check
       person_lost: positioning
     states:
@@ -59,7 +59,7 @@ states:
         say: greet
         gesture: wave
         timeout: {seconds: 20, trigger: timeout}
-        on:
+        "on":
           person_seen:
             - {to: still, if: is_positioned}
             - positioning
@@ -70,7 +70,7 @@ states:
         say: position
         gesture: frame
         timeout: {seconds: 15, trigger: timeout}
-        on:
+        "on":
           positioned:
             - {to: demonstrate, if: demo_started}
             - still
@@ -80,7 +80,7 @@ states:
         description: the expert stands still, so that Pepper knows their standing pose
         say: still
         timeout: {seconds: 15, trigger: timeout}
-        on:
+        "on":
           recording: demonstrate
           timeout: still
 
@@ -92,14 +92,15 @@ states:
           rep:
             description: the expert performs a repetition
             timeout: {seconds: 40, trigger: timeout}
-            on:
+            "on":
               rep_done: count
               timeout: check             # nothing for a long while: compare what was recorded
           count:
             description: Pepper counts the repetition aloud
             say: count
+            done: count_done
             timeout: {seconds: 4, trigger: count_done}
-            on:
+            "on":
               count_done:
                 - {to: check, if: all_reps_done}
                 - rep
@@ -107,7 +108,7 @@ states:
   check:
     description: the repetitions are compared (a moment of silence)
     timeout: {seconds: 30, trigger: timeout}
-    on:
+    "on":
       checked:
         - {to: norep, if: no_reps}
         - {to: single, if: one_rep}
@@ -119,46 +120,53 @@ states:
   consistent:
     say: consistent
     gesture: cheer
+    done: verdict_done
     timeout: {seconds: 10, trigger: verdict_done}
-    on:
+    "on":
       verdict_done: farewell
 
   inconsistent:
     description: learnt, but the repetitions differed enough for the coach to flag one against another
     say: inconsistent
+    done: verdict_done
     timeout: {seconds: 10, trigger: verdict_done}
-    on:
+    "on":
       verdict_done: farewell
 
   refused:
     description: the repetitions were too different to be one exercise; nothing is learnt
     say: refused
+    done: verdict_done
     timeout: {seconds: 10, trigger: verdict_done}
-    on:
+    "on":
       verdict_done: farewell
 
   single:
     say: single
+    done: verdict_done
     timeout: {seconds: 10, trigger: verdict_done}
-    on:
+    "on":
       verdict_done: farewell
 
   norep:
     say: norep
+    done: verdict_done
     timeout: {seconds: 10, trigger: verdict_done}
-    on:
+    "on":
       verdict_done: farewell
 
   farewell:
     say: farewell
     gesture: wave
+    done: farewell_done
     timeout: {seconds: 10, trigger: farewell_done}
-    on:
+    "on":
       farewell_done: idle
 
 # Placeholders in {braces} are filled by the recording: {count} repetitions found so far,
 # {reps} asked for, {remaining} still to do, {joint} the body part that differed most between
-# the repetitions, {move} the phrase move_* of the latest positioning check.
+# the repetitions (named by the phrase joint_<part>), {move} the phrase move_* of the latest
+# positioning check. When a state's words and gesture are done it fires its "done" trigger.
 phrases:
   greet:
     en: ["Hello! I will learn a new exercise from you.", "Hi! Please show me how the exercise is done."]
@@ -217,6 +225,24 @@ phrases:
   farewell:
     en: ["Goodbye!", "See you soon!"]
     de: ["Tschüss!", "Bis bald!"]
+  joint_arms:
+    en: ["arms"]
+    de: ["Arme"]
+  joint_head:
+    en: ["head"]
+    de: ["Kopf"]
+  joint_legs:
+    en: ["legs"]
+    de: ["Beine"]
+  joint_upper_body:
+    en: ["upper body"]
+    de: ["Oberkörper"]
+  joint_feet:
+    en: ["feet"]
+    de: ["Füße"]
+  joint_tempo:
+    en: ["tempo"]
+    de: ["Tempo"]
 
 # Arm-only animations, as in the coaching behaviour.
 gestures:

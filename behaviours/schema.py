@@ -22,11 +22,12 @@ from types import MappingProxyType
 from typing import get_type_hints
 
 from adapters.gestures import ARM_JOINT_LIMITS, NON_ARM_JOINTS, Gesture
+from gwr.body25 import GROUPS
 from gwr.subnode import check_exercise
 
 __all__ = ["ARM_JOINT_LIMITS", "FRAGMENTS", "HISTORY", "NON_ARM_JOINTS", "PLACEHOLDERS", "PLURAL_FORMS", "SEPARATOR",
-           "Behaviour", "BehaviourError", "COACHING_TYPES", "Coaching", "Gesture", "Phrase", "Problem", "StateSpec", "Timeout",
-           "TransitionSpec", "coaching_problem", "placeholders_of"]
+           "Behaviour", "BehaviourError", "COACHING_TYPES", "Coaching", "ISSUES", "Gesture", "Phrase", "Problem", "StateSpec", "Timeout",
+           "TransitionSpec", "coaching_problem", "issue_phrase", "placeholders_of"]
 
 logger = logging.getLogger(__name__)
 
@@ -38,7 +39,8 @@ HISTORY = "history"
 
 PLACEHOLDERS: Mapping[str, str] = {
     "user": "the user's name (or a friendly default when unknown)",
-    "joint": "the joint most often drawn red in the last repetitions, spoken in the session language",
+    "joint": "the body part most often drawn red in the last repetitions (or the tempo): its phrase joint_<name> "
+             "(joint_arms, joint_upper_body, joint_tempo, ...), or its name when the behaviour has no such phrase",
     "count": "repetitions done so far in this exercise",
     "reps": "repetitions in one exercise (coaching.reps)",
     "remaining": "repetitions still to do (reps - count)",
@@ -59,6 +61,15 @@ FRAGMENTS: Mapping[str, tuple[str, ...]] = {
 """Placeholders whose value is itself a phrase of the behaviour, and the phrase keys it is chosen from;
 the last is said when the one wanted is missing (so it is required once the placeholder is used).
 A fragment may use the other placeholders but not these three."""
+
+ISSUES: tuple[str, ...] = tuple(GROUPS) + ("tempo",)
+"""What a repetition's issue can be: a body-part group (:data:`gwr.body25.GROUPS`) or its tempo."""
+
+
+def issue_phrase(issue: str) -> str:
+    """The phrase that names an issue aloud (the ``{joint}`` placeholder): ``joint_upper_body`` for ``"upper body"``."""
+    return "joint_" + issue.replace(" ", "_")
+
 
 PLURAL_FORMS: Mapping[int, str] = {0: "zero", 1: "one"}
 """A phrase ``K_one`` (``K_zero``) is said instead of ``K`` when the number ``K`` counts -- its
@@ -132,7 +143,13 @@ class TransitionSpec:
 
 @dataclass(frozen=True)
 class StateSpec:
-    """One state's declared interface: what it says and shows on entry, what it answers, its timeout."""
+    """One state's declared interface: what it says and shows on entry, what it answers, its timeout.
+
+    ``done`` is the trigger fired once what the state says and gestures has finished, ``on_failure``
+    the one fired instead when a robot call of it failed (None: nothing is fired, the failure is
+    recorded and the state's timeout takes over). ``rep_feedback``: what the state says is feedback
+    on the last repetition (the report lists it with the rep).
+    """
 
     name: str
     parent: str | None
@@ -145,6 +162,9 @@ class StateSpec:
     history: bool = False
     description: str = ""
     line: int = 0
+    done: str | None = None
+    on_failure: str | None = None
+    rep_feedback: bool = False
 
     @property
     def local_name(self) -> str:

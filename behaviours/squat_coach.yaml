@@ -4,13 +4,17 @@
 # and look at it:                 coach behaviour diagram behaviours/squat_coach.yaml
 #
 # States nest; a nested state's full name joins the path with "_" (session_exercise_rep),
-# so a state's own name is lower-case letters and digits only. Under "on:", each trigger
+# so a state's own name is lower-case letters and digits only. Under "on" (quoted: YAML 1.1
+# tools such as PyYAML read a bare on: as the boolean true), each trigger
 # names where to go: a state name (looked up among the state's children, then siblings,
 # then outward), a full name, or "history" (back where a "history: true" state was
 # entered from). Several alternatives are tried in order; the first whose "if" conditions
 # all hold (and no "unless" holds) wins. A trigger on a parent state applies to all its
 # children unless a child answers it itself. On entry Pepper says the "say" phrase and
-# plays the "gesture"; "timeout" fires its trigger if the state is not left in time.
+# plays the "gesture"; once both are done the state fires its "done" trigger, or its
+# "on_failure" trigger when a robot call failed (without one, the timeout takes over);
+# "rep_feedback: true" lists what the state says with the last repetition in the report;
+# "timeout" fires its trigger if the state is not left in time.
 
 name: squat_coach
 initial: idle
@@ -37,6 +41,7 @@ triggers:
   praise_done: Pepper finished praising
   correct_done: Pepper finished a correction
   farewell_done: Pepper finished saying goodbye
+  robot_failed: a robot call of the state (speech or gesture) failed
   person_lost: nobody is visible any more
   person_back: the person is visible again
   service_lost: the feedback service's liveliness token disappeared
@@ -55,13 +60,13 @@ conditions:
 states:
   idle:
     description: waiting for a session to start; Pepper stands still
-    on:
+    "on":
       start: session
 
   session:
     description: one coaching session with one person
     initial: greet
-    on:
+    "on":
       stop: farewell
       service_lost: paused
     states:
@@ -69,7 +74,7 @@ states:
         say: greet
         gesture: wave
         timeout: {seconds: 30, trigger: timeout}
-        on:
+        "on":
           person_seen:
             - {to: enrollment, if: [is_positioned, needs_enrollment]}
             - {to: exercise, if: is_positioned}
@@ -81,7 +86,7 @@ states:
         say: position
         gesture: frame
         timeout: {seconds: 20, trigger: timeout}
-        on:
+        "on":
           positioned:
             - {to: enrollment, if: needs_enrollment}
             - exercise
@@ -93,7 +98,7 @@ states:
         say: enroll
         gesture: armraise
         timeout: {seconds: 90, trigger: timeout}
-        on:
+        "on":
           enrollment_done: exercise
           not_positioned: positioning
           person_lost: waiting
@@ -103,7 +108,7 @@ states:
         description: the counted set; joints are drawn green/red on the tablet
         initial: rep
         say: exercise
-        on:
+        "on":
           not_positioned: positioning
           person_lost: waiting
           body_changed: enrollment     # the body no longer fits the stored subnodes: learn it again
@@ -111,39 +116,49 @@ states:
           rep:
             description: the user performs a repetition
             timeout: {seconds: 30, trigger: timeout}
-            on:
+            "on":
               rep_done: feedback
               timeout: positioning      # no repetition for a while: check the framing
           feedback:
             description: Pepper counts the repetition aloud and decides what comes next
             say: count
+            done: feedback_done
+            on_failure: robot_failed
+            rep_feedback: true
             timeout: {seconds: 4, trigger: feedback_done}
-            on:
-              feedback_done:
+            "on":
+              feedback_done: &after_count
                 - {to: correct, if: issue_found}
                 - {to: praise, if: praise_due}
                 - {to: praise, if: all_reps_done}
                 - rep
+              robot_failed: *after_count  # the count was not said: go on all the same
 
       praise:
         say: praise
         gesture: cheer
+        done: praise_done
+        on_failure: robot_failed
+        rep_feedback: true
         timeout: {seconds: 8, trigger: praise_done}
-        on:
-          praise_done:
+        "on":
+          praise_done: &after_words
             - {to: farewell, if: all_reps_done}
             - exercise
+          robot_failed: *after_words
           person_lost: waiting
 
       correct:
         description: hint at the dominant issue, the joint most often red
         say: correct
         gesture: point
+        done: correct_done
+        on_failure: robot_failed
+        rep_feedback: true
         timeout: {seconds: 8, trigger: correct_done}
-        on:
-          correct_done:
-            - {to: farewell, if: all_reps_done}
-            - exercise
+        "on":
+          correct_done: *after_words
+          robot_failed: *after_words
           person_lost: waiting
 
       waiting:
@@ -151,16 +166,19 @@ states:
         history: true
         say: where
         timeout: {seconds: 30, trigger: timeout}
-        on:
+        "on":
           person_back: history
           timeout: farewell
 
       farewell:
         say: farewell
         gesture: wave
+        done: farewell_done
+        on_failure: robot_failed
         timeout: {seconds: 10, trigger: farewell_done}
-        on:
+        "on":
           farewell_done: idle
+          robot_failed: idle
           stop: idle
 
   paused:
@@ -168,12 +186,13 @@ states:
     history: true
     say: pause
     timeout: {seconds: 60, trigger: timeout}
-    on:
+    "on":
       service_back: history
       stop: idle
       timeout: idle
 
 # Placeholders in {braces} are filled by the session (coach behaviour validate lists them).
+# {joint} names the issue with the phrase joint_<issue> below (the issue's own name without one).
 # {move}, {main_issue} and {progress} are themselves the phrases move_*, issue_* and progress_*
 # below. A phrase K_one (K_zero) is said instead of K when the number K counts ({remaining},
 # else {count}) is 1 (0).
@@ -245,6 +264,24 @@ phrases:
   farewell_zero:
     en: ["See you next time, {user}!", "Goodbye, {user}!"]
     de: ["Bis zum nächsten Mal, {user}!", "Tschüss, {user}!"]
+  joint_arms:
+    en: ["arms"]
+    de: ["Arme"]
+  joint_head:
+    en: ["head"]
+    de: ["Kopf"]
+  joint_legs:
+    en: ["legs"]
+    de: ["Beine"]
+  joint_upper_body:
+    en: ["upper body"]
+    de: ["Oberkörper"]
+  joint_feet:
+    en: ["feet"]
+    de: ["Füße"]
+  joint_tempo:
+    en: ["tempo"]
+    de: ["Tempo"]
   issue_main:
     en: ["Next time, watch your {joint}.", "The thing to work on is your {joint}."]
     de: ["Achte nächstes Mal auf dein {joint}.", "Woran du arbeiten kannst: dein {joint}."]

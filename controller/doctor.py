@@ -22,7 +22,7 @@ from adapters.netaddr import HEAD_TABLET_HOST
 from adapters.robot import RobotConnectionError, RobotError
 from adapters.tablet import TabletServer
 from behaviours.schema import Behaviour
-from controller.session import NAOQI_LANGUAGES
+from controller.phrases import NAOQI_LANGUAGES
 
 logger = logging.getLogger(__name__)
 

@@ -39,7 +39,8 @@ from adapters.tablet import TabletServer
 from behaviours.schema import Behaviour
 from controller.liveview import LiveView
 from controller.report import write_report
-from controller.session import CoachSession, SessionRecord
+from controller.records import SessionRecord
+from controller.session import CoachSession
 from controller.userdata import save_history
 from gwr.messages import key
 from gwr.service import FeedbackService

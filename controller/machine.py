@@ -16,7 +16,8 @@ Contract with the model (the session):
   model, as methods (sync or ``async``) or properties; building the machine fails if one is missing.
 * **Entry hooks**: entering a state (parents before children) calls ``model.on_state(name, spec)``
   with the :class:`~behaviours.schema.StateSpec` (its ``say`` phrase key and ``gesture``), then
-  ``model.on_enter_<name>()`` if the model defines it. Either may be a coroutine; they should start
+  ``model.on_enter_<name>()`` if the model defines it; building the machine fails if the model has
+  an ``on_enter_<name>`` for a state the behaviour does not have. Either may be a coroutine; they should start
   speech/gestures and return, with completion coming back as a trigger (``praise_done``).
   The initial state (``idle``) is entered at construction without hooks.
 * **Timeouts** are the ``AsyncTimeout`` state feature: ``seconds`` after entering a state that is
@@ -81,6 +82,7 @@ class CoachMachine:
         self._history: dict[str, str] = {}
         if not graph:
             _check_conditions(model, behaviour)
+            _check_entry_hooks(model, behaviour)
         cls = _TimedGraphMachine if graph else _TimedMachine
         extra: dict[str, Any] = {"graph_engine": "mermaid", "show_conditions": True,
                                  "title": behaviour.name} if graph else {}
@@ -204,3 +206,16 @@ def _check_conditions(model: Any, behaviour: Behaviour) -> None:
     if missing:
         raise ValueError(f"{type(model).__name__} does not implement condition(s) {', '.join(missing)} "
                          f"used in {behaviour.path}")
+
+
+ENTRY_HOOK = "on_enter_"
+
+
+def _check_entry_hooks(model: Any, behaviour: Behaviour) -> None:
+    """Every ``on_enter_<state>`` of the model names a state of the behaviour (a renamed state would
+    otherwise leave its hook silently unused)."""
+    stray = sorted(name for name in dir(type(model))
+                   if name.startswith(ENTRY_HOOK) and name[len(ENTRY_HOOK):] not in behaviour.states)
+    if stray:
+        raise ValueError(f"{type(model).__name__} has entry hook(s) {', '.join(stray)} for no state of "
+                         f"{behaviour.path} (states: {', '.join(behaviour.states)})")

@@ -39,12 +39,12 @@ from adapters.pose_estimator import EstimatorUnavailable, PoseEstimator, make_es
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, Robot
 from adapters.tablet import TabletServer
 from behaviours.loader import load_behaviour
-from behaviours.schema import Behaviour, StateSpec
-from controller.cli import UsageError
+from behaviours.schema import Behaviour, StateSpec, issue_phrase
+from controller.errors import UsageError
 from controller.machine import CoachMachine
 from controller.recorded import analyse_demonstration, learn_and_save, refusal, report
 from controller.robot_args import check_robot_args
-from controller.session import NAOQI_LANGUAGES, SPOKEN_ISSUES, move_phrase, plural_key
+from controller.phrases import NAOQI_LANGUAGES, NO_ISSUE, move_phrase, plural_key
 from controller.tasks import spawn
 from gwr.demonstration import Demonstration, DemonstrationParams
 from gwr.enrolment import NoRepError
@@ -58,10 +58,6 @@ RECORD_TIMEOUT_S = 600.0
 LOST_AFTER_S = 1.0  # nobody seen for this long: person_lost
 POSITIONED_FRAMES = 3  # framed well in this many poses in a row: positioned
 CLOSE_GRACE_S = 5.0
-SPEECH_DONE = {"count": "count_done", "consistent": "verdict_done", "inconsistent": "verdict_done",
-               "refused": "verdict_done", "single": "verdict_done", "norep": "verdict_done",
-               "farewell": "farewell_done"}
-"""States (local names) whose end is Pepper finishing what it says, and the trigger that reports it."""
 
 
 def record_behaviour_path() -> Path:
@@ -237,7 +233,7 @@ class RecordingSession:
             self.visible = self.positioned = False
             self._framed = 0
             self.enqueue("person_lost")
-        if self._judging or not (self.demo.started or self.machine.state == "recording_still" and self.positioned):
+        if self._judging or not (self.demo.started or "recording" in self.machine.answers() and self.positioned):
             return
         async with self._recording:
             was = self.demo.started
@@ -250,7 +246,7 @@ class RecordingSession:
 
     def _next_rep(self) -> str | None:
         """Count one found rep when the machine waits for one."""
-        if not self._pending or self.machine.state != "recording_demonstrate_rep":
+        if not self._pending or "rep_done" not in self.machine.answers():
             return None
         self._pending -= 1
         self.count += 1
@@ -266,8 +262,7 @@ class RecordingSession:
         if spec.say is None and spec.gesture is None:
             return
         text = self._phrase(spec.say) if spec.say is not None else None
-        self._spawn(self._perform(name, self._entry, text, spec.gesture, SPEECH_DONE.get(spec.local_name)),
-                    f"{name} speech")
+        self._spawn(self._perform(name, self._entry, text, spec.gesture, spec.done), f"{name} speech")
 
     def on_enter_recording_greet(self) -> None:
         if self.visible:
@@ -300,14 +295,12 @@ class RecordingSession:
 
     # ------------------------------------------------------------------ speaking
     def _values(self) -> dict[str, Any]:
-        spoken = SPOKEN_ISSUES.get(self.language, SPOKEN_ISSUES["en"])
         values: dict[str, Any] = {"user": "", "count": self.count, "reps": self.reps,
-                                  "remaining": max(self.reps - self.count, 0), "joint": spoken["upper body"],
-                                  "main_issue": "", "progress": ""}
+                                  "remaining": max(self.reps - self.count, 0), "main_issue": "", "progress": ""}
         worst = self.result.worst_part() if self.result is not None else None
         if worst is not None:
-            values["joint"] = spoken.get(worst[0], worst[0])
             values["count"] = len(self.result.reps)
+        values["joint"] = self._issue_name(worst[0] if worst is not None else NO_ISSUE, values)
         phrase = move_phrase(self.moves, self.visible)
         values["move"] = self._render(phrase, values) if phrase in self.behaviour.phrases else ""
         return values
@@ -315,6 +308,11 @@ class RecordingSession:
     def _phrase(self, key: str) -> str:
         values = self._values()
         return " ".join(self._render(plural_key(self.behaviour, key, self.language, values), values).split())
+
+    def _issue_name(self, issue: str, values: dict[str, Any]) -> str:
+        """How ``{joint}`` names the body part: the behaviour's phrase ``joint_<part>``, or its name."""
+        key = issue_phrase(issue)
+        return self._render(key, values) if key in self.behaviour.phrases else issue
 
     def _render(self, key: str, values: dict[str, Any]) -> str:
         choice = self._choices.get(key, 0)
@@ -330,8 +328,7 @@ class RecordingSession:
                 self.said.append(text)
                 jobs.append(self.robot.say(text, NAOQI_LANGUAGES.get(self.language)))
             if gesture is not None:
-                names, angles, times = self.behaviour.gestures[gesture].interpolation_args()
-                jobs.append(self.robot.gesture({"names": names, "angles": angles, "times": times}))
+                jobs.append(self.robot.gesture(self.behaviour.gestures[gesture]))
             for result in await asyncio.gather(*jobs, return_exceptions=True):
                 if isinstance(result, BaseException):
                     logger.error("%s: robot call failed: %s", state, result)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from behaviours.schema import Behaviour
 from controller.errors import UsageError
-from controller.session import RepRecord, SessionRecord, main_issue
+from controller.records import RepRecord, SessionRecord, main_issue
 from gwr.body25 import GROUPS
 from gwr.clock import utc_now
 from gwr.history import History, SessionEntry

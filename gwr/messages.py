@@ -1,4 +1,4 @@
-"""Message types of the wire contract (DESIGN.md), transport-agnostic.
+"""Message types of the wire contract (docs/wire-contract.md), transport-agnostic.
 
 Each type converts to and from a plain JSON-ready ``dict``. ``from_dict`` validates what arrives
 from the network and raises ``MessageError`` with one line naming the field and what is wrong;
@@ -7,7 +7,7 @@ unknown fields are ignored so newer senders stay compatible.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from gwr.body25 import N_JOINTS
 
@@ -136,9 +136,6 @@ class Feedback:
         )
 
 
-EVENTS = ("rep_done", "enrollment_done", "positioning", "person_lost", "selected", "state")
-
-
 @dataclass
 class Event:
     """``coach/<robot>/events``: ``{"event": name, ...fields}``."""
@@ -155,6 +152,144 @@ class Event:
             raise MessageError("event: expected an object with a string 'event'")
         rest = {k: v for k, v in data.items() if k != "event"}
         return cls(event=data["event"], fields=rest)
+
+
+def _real(value: Any) -> float | None:
+    """A finite JSON number as a float (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite_number(value):
+        return None
+    return float(value)
+
+
+def _object(value: Any) -> dict[str, Any]:
+    return value if isinstance(value, dict) else {}
+
+
+@dataclass(frozen=True)
+class Positioning:
+    """``positioning`` (idle mode, ~2.5 Hz, :mod:`gwr.positioning`): whether the person is framed
+    well and, if not, how to move (``moves``: "left", "back", "turn right", ...)."""
+
+    ok: bool
+    moves: tuple[str, ...] = ()
+    missing: tuple[Any, ...] = ()  # joints cut off or not seen
+    offset: float | None = None  # the body's centre from the image's, a fraction of the width
+    NAME: ClassVar[str] = "positioning"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "Positioning":
+        moves = fields.get("move")
+        missing = _object(fields.get("joints")).get("missing")
+        return cls(ok=bool(fields.get("ok")),
+                   moves=tuple(m for m in moves if isinstance(m, str)) if isinstance(moves, list) else (),
+                   missing=tuple(missing) if isinstance(missing, list) else (),
+                   offset=_real(_object(fields.get("centre")).get("offset")))
+
+
+@dataclass(frozen=True)
+class JointVerdict:
+    """One joint over a finished repetition: the fraction of its frames it was red, its mean error (px)."""
+
+    red_fraction: float = 0.0
+    mean_error_px: float | None = None
+
+
+@dataclass(frozen=True)
+class RepDone:
+    """``rep_done`` (exercise mode): a repetition finished, with its verdict (:mod:`gwr.verdict`)."""
+
+    rep: int | None = None
+    tempo: float = 0.0  # the expert's duration over this rep's
+    dominant_issue: str | None = None  # a body-part group or "tempo"
+    duration_s: float | None = None
+    joints: dict[str, JointVerdict] = field(default_factory=dict)
+    NAME: ClassVar[str] = "rep_done"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "RepDone":
+        joints = {name: JointVerdict(_real(j.get("red_fraction")) or 0.0, _real(j.get("mean_error_px")))
+                  for name, j in _object(fields.get("joints")).items() if isinstance(j, dict)}
+        rep, dominant = fields.get("rep"), fields.get("dominant_issue")
+        return cls(rep=rep if isinstance(rep, int) and not isinstance(rep, bool) else None,
+                   tempo=_real(fields.get("tempo")) or 0.0,
+                   dominant_issue=dominant if isinstance(dominant, str) else None,
+                   duration_s=_real(fields.get("duration_s")), joints=joints)
+
+
+@dataclass(frozen=True)
+class EnrollmentDone:
+    """``enrollment_done`` (enroll mode): the baseline was learnt; ``profile_saved``: it reached disk."""
+
+    triggered: Any = None  # whether Algorithm 2's trigger would have asked for it
+    first_frame_d_pose_px: Any = None
+    profile_saved: bool = False
+    NAME: ClassVar[str] = "enrollment_done"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "EnrollmentDone":
+        return cls(fields.get("triggered"), fields.get("first_frame_d_pose_px"), bool(fields.get("profile_saved")))
+
+
+@dataclass(frozen=True)
+class Selected:
+    """``selected``: whose subnodes are followed, and whether the body no longer fits them
+    (``learning_needed``, Algorithm 2's trigger as the service applies it)."""
+
+    learning_needed: bool = False
+    first_frame_d_pose_px: Any = None
+    learning_rule: str | None = None
+    NAME: ClassVar[str] = "selected"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "Selected":
+        rule = fields.get("learning_rule")
+        return cls(fields.get("learning_needed") is True, fields.get("first_frame_d_pose_px"),
+                   rule if isinstance(rule, str) else None)
+
+
+@dataclass(frozen=True)
+class PersonLost:
+    """``person_lost`` (every mode): no usable pose for ``seconds``."""
+
+    seconds: float | None = None
+    NAME: ClassVar[str] = "person_lost"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "PersonLost":
+        return cls(_real(fields.get("seconds")))
+
+
+@dataclass(frozen=True)
+class StateEntered:
+    """``state`` (published by the controller): the coaching machine entered ``state``."""
+
+    state: str
+    user: str = ""
+    count: int = 0
+    stamp: float = 0.0  # wall clock, seconds since the epoch
+    NAME: ClassVar[str] = "state"
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any]) -> "StateEntered":
+        state = fields.get("state")
+        return cls(state if isinstance(state, str) else "")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"event": self.NAME, "state": self.state, "user": self.user, "count": self.count, "stamp": self.stamp}
+
+
+ServiceEvent = Positioning | RepDone | EnrollmentDone | Selected | PersonLost | StateEntered
+EVENT_TYPES: dict[str, type] = {t.NAME: t for t in (RepDone, EnrollmentDone, Positioning, PersonLost, Selected,
+                                                   StateEntered)}
+EVENTS = tuple(EVENT_TYPES)
+
+
+def decode_event(payload: Any) -> ServiceEvent | Event:
+    """The typed event of an ``events`` payload (an :class:`Event` for a name this contract does not
+    type, e.g. ``summary``); ``MessageError`` when it is no event at all."""
+    event = Event.from_dict(payload)
+    kind = EVENT_TYPES.get(event.event)
+    return event if kind is None else kind.from_fields(event.fields)
 
 
 COMMANDS = ("start", "stop", "enroll")

@@ -14,8 +14,10 @@ from behaviours.loader import (
 )
 from behaviours.schema import (
     ARM_JOINT_LIMITS,
+    ISSUES,
     PLACEHOLDERS,
     BehaviourError,
+    issue_phrase,
     placeholders_of,
 )
 from controller import cli
@@ -61,7 +63,11 @@ def test_every_phrase_has_several_phrasings_in_every_language_and_renders():
             for choice in range(len(phrase.texts[language])):
                 text = phrase.render(language, values, choice)
                 assert "{" not in text
-    assert sum(len(p.texts["en"]) > 1 for p in behaviour.phrases.values()) >= len(behaviour.phrases) - 1
+    # what Pepper says varies; the names of the issues ({joint}: joint_<issue>) are words, one each
+    names = {issue_phrase(issue) for issue in ISSUES}
+    said = [p for key, p in behaviour.phrases.items() if key not in names]
+    assert names <= set(behaviour.phrases)
+    assert sum(len(p.texts["en"]) > 1 for p in said) >= len(said) - 1
 
 
 def test_gestures_are_arm_only_within_limits_and_ready_for_angle_interpolation():

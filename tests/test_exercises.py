@@ -133,7 +133,7 @@ def test_the_sessions_controls_carry_its_exercise() -> None:
         await robot.connect()
         session = CoachSession(load_behaviour(), robot, bus, robot_id="r1", user="ana", exercise="half_squat")
         for cmd in ("enroll", "start", "stop"):
-            await session._control(cmd)
+            await session.control.send(cmd)
         bus.close()
 
     asyncio.run(main())

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from controller.session import RepRecord, SessionRecord, rep_verdict
+from controller.records import RepRecord, SessionRecord, rep_verdict
 from controller.userdata import history_entry
 from gwr.body25 import GROUPS, JOINTS
 from gwr.history import HISTORY_VERSION, History, RecordError, SessionEntry

@@ -207,7 +207,7 @@ def test_leaving_a_state_cancels_its_timeout(tmp_path):
     async def main():
         model = FakeSession()
         coach = await built(model, load_behaviour(fast_copy(tmp_path, seconds=0.05,
-                                                              only="timeout: {seconds: 30, trigger: timeout}\n        on:\n          person_seen:")))
+                                                              only="timeout: {seconds: 30, trigger: timeout}\n        \"on\":\n          person_seen:")))
         await coach.fire("start")
         timer = coach.timer()
         assert timer is not None and not timer.done()

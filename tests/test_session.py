@@ -12,7 +12,8 @@ from adapters.memory_bus import InMemoryBus
 from adapters.naoqi import NaoqiRobot
 from adapters.robot import ARM_JOINTS, FakeRobot, Robot
 from behaviours.loader import load_behaviour
-from controller.session import CoachSession, rep_verdict
+from controller.records import rep_verdict
+from controller.session import CoachSession
 from gwr.body25 import GROUPS, JOINTS
 from gwr.messages import key
 from gwr.verdict import dominant_issue
@@ -386,7 +387,7 @@ def test_one_squat_left_is_said_in_the_singular():
 
 
 def test_the_tablet_instruction_reads_steps_and_turns() -> None:
-    from controller.session import _instruction
+    from controller.events import instruction as _instruction
     assert _instruction(["left"]) == "Step left"
     assert _instruction(["back", "turn right"]) == "Step back, turn right"
     assert _instruction(["turn left"]) == "Turn left"
