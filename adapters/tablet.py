@@ -6,43 +6,49 @@ unguessable token (``secrets.token_urlsafe``) and serves everything under ``/<to
 wrong one gets 403, nothing streamed, and is counted (:attr:`TabletServer.refused`) in the log;
 :meth:`TabletServer.end` ends the session's page (streams close, its routes answer 410); every
 answer says ``Cache-Control: no-store``. The routes and limits are in :mod:`adapters.tablet_handler`.
-The page itself (``adapters/tablet_page/``) is ES5 with XMLHttpRequest: the tablet of a NAOqi 2.5
-Pepper has Android 5's old WebView. It loads nothing from elsewhere (its CSP says so).
+The page itself (``adapters/tablet_page/``, files of the package) is ES5 with XMLHttpRequest: the
+tablet of a NAOqi 2.5 Pepper has Android 5's old WebView. It loads nothing from elsewhere (its CSP
+says so).
 
-Frames are JPEG-encoded once per :meth:`TabletServer.update`; every stream client is sent the
-latest frame when it is ready for one, so a slow client skips frames instead of queueing them.
-Only the standard library's ``http.server`` is used (no extra dependency). It binds loopback
-unless told otherwise (:mod:`adapters.netaddr` picks the address facing the robot).
+The server is aiohttp on an asyncio loop: the controller's (``await open()`` ... ``await aclose()``,
+or ``async with``), or, for a caller without one, a loop of its own in a thread (``start()`` ...
+``stop()``, or ``with``). :meth:`TabletServer.update` JPEG-encodes a frame in the caller's thread and
+may be called from any thread; :meth:`TabletServer.publish` does it in a worker thread, off the
+loop. Every stream client is sent the latest frame when it is ready for one, so a slow client skips
+frames instead of queueing them. It binds loopback unless told otherwise (:mod:`adapters.netaddr`
+picks the address facing the robot).
 """
 from __future__ import annotations
 
+import asyncio
 import base64
+import concurrent.futures
 import hashlib
 import hmac
 import json
 import logging
 import secrets
-import socket
-import socketserver
 import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from http.server import HTTPServer
 from importlib import resources
 from typing import Any
 
 import cv2
 import numpy as np
+from aiohttp import web
 
-from adapters.tablet_handler import BOUNDARY, MAX_HEADER_BYTES, MAX_REQUEST_LINE, REPEAT_AFTER, _Handler
+from adapters.tablet_handler import BOUNDARY, MAX_HEADER_BYTES, MAX_REQUEST_LINE, REPEAT_AFTER, GatedServer
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BOUNDARY", "MAX_HEADER_BYTES", "MAX_REQUEST_LINE", "REPEAT_AFTER", "Probe", "TabletServer"]
+__all__ = ["BOUNDARY", "MAX_HEADER_BYTES", "MAX_REQUEST_LINE", "PAGE_SCRIPT", "REPEAT_AFTER", "Probe",
+           "TabletServer"]
 
 _CORE_STATUS_KEYS = frozenset({"frames", "rep", "instruction", "clients", "width", "height"})
 REFUSALS_LOGGED = 20  # refused requests logged one by one; after that every 100th
+STOP_GRACE_S = 1.0  # streams and requests under way get this long when the server stops
 
 
 def _asset(name: str) -> str:
@@ -64,22 +70,27 @@ PAGE_CSP = (
 
 
 class _Feed:
-    """The latest frame and status, shared by the producer and every client thread."""
+    """The latest frame and status: written from any thread, waited for by the streams on the loop."""
 
     def __init__(self) -> None:
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
         self._jpeg: bytes | None = None
         self._frames = 0
         self._size: tuple[int, int] | None = None
         self._rep: int | None = None
         self._instruction: str | None = None
         self._extra: dict[str, Any] = {}
-        self._clients = 0
+        self.clients = 0  # changed on the loop only
         self.closed = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._changed: asyncio.Event | None = None
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop, self._changed = loop, asyncio.Event()
 
     def publish(self, jpeg: bytes | None, size: tuple[int, int] | None, rep: int | None,
                 instruction: str | None, extra: dict[str, Any] | None) -> None:
-        with self._cond:
+        with self._lock:
             if jpeg is not None:
                 self._jpeg, self._size = jpeg, size
                 self._frames += 1
@@ -89,33 +100,60 @@ class _Feed:
                 self._instruction = instruction
             if extra is not None:
                 self._extra = extra
-            self._cond.notify_all()
+        self._wake()
 
-    def wait_newer(self, seen: int, timeout: float) -> tuple[bytes | None, int]:
+    def _wake(self) -> None:
+        """Tell the streams (on the loop) that something changed."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is loop:
+            self._notify()
+        else:
+            try:
+                loop.call_soon_threadsafe(self._notify)
+            except RuntimeError:  # the loop closed in between
+                pass
+
+    def _notify(self) -> None:
+        if self._changed is not None:
+            self._changed.set()
+            self._changed = asyncio.Event()
+
+    async def wait_newer(self, seen: int, timeout: float) -> tuple[bytes | None, int]:
         """The latest JPEG once its frame number passes ``seen``; (None, seen) on timeout or close."""
-        with self._cond:
-            self._cond.wait_for(lambda: self.closed or self._frames > seen, timeout)
-            if self.closed or self._frames <= seen:
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                if self.closed:
+                    return None, seen
+                if self._frames > seen:
+                    return self._jpeg, self._frames
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or self._changed is None:
                 return None, seen
-            return self._jpeg, self._frames
-
-    def add_client(self, delta: int) -> None:
-        with self._cond:
-            self._clients += delta
+            try:
+                await asyncio.wait_for(self._changed.wait(), remaining)
+            except asyncio.TimeoutError:
+                return None, seen
 
     def snapshot(self) -> dict[str, Any]:
-        with self._cond:
+        with self._lock:
             status = dict(self._extra)
             status.update(
-                frames=self._frames, rep=self._rep, instruction=self._instruction, clients=self._clients,
+                frames=self._frames, rep=self._rep, instruction=self._instruction, clients=self.clients,
                 width=self._size[0] if self._size else None, height=self._size[1] if self._size else None,
             )
             return status
 
     def close(self) -> None:
-        with self._cond:
+        with self._lock:
             self.closed = True
-            self._cond.notify_all()
+        self._wake()
 
 
 @dataclass
@@ -141,110 +179,6 @@ class Probe:
         self._event.set()
 
 
-class _Server(HTTPServer):
-    """A thread per connection, tracked so stop() can close their sockets and join them."""
-
-    request_queue_size = 16
-
-    def __init__(self, address: tuple[str, int], feed: _Feed, token: str, *, max_connections: int,
-                 client_timeout: float) -> None:
-        self.address_family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
-        self.feed = feed
-        self.page = (PAGE, PAGE_CSP)
-        self.max_connections = max_connections
-        self.client_timeout = client_timeout
-        self.refused = 0
-        self.page_loads = 0
-        self.ended = False
-        self.stopping = False
-        self._token = token.encode("ascii")
-        self._probes: dict[str, Probe] = {}
-        self._lock = threading.Lock()
-        self._active: dict[threading.Thread, socket.socket] = {}
-        super().__init__(address, _Handler)
-
-    def server_bind(self) -> None:
-        """Bind without HTTPServer's reverse DNS lookup of the host (hermetic, and instant)."""
-        socketserver.TCPServer.server_bind(self)
-        self.server_name, self.server_port = str(self.server_address[0]), int(self.server_address[1])
-
-    def access(self, first_segment: str) -> str:
-        """"ok", "ended" (the session's token after :meth:`TabletServer.end`) or "refused"."""
-        if not hmac.compare_digest(first_segment.encode("utf-8", "replace"), self._token):
-            return "refused"
-        return "ended" if self.ended else "ok"
-
-    def refuse(self, client: str) -> None:
-        with self._lock:
-            self.refused += 1
-            n = self.refused
-        if n <= REFUSALS_LOGGED or n % 100 == 0:
-            logger.warning("tablet: refused a request from %s without the session's token (%d refused so far)",
-                           client, n)
-
-    def add_probe(self, probe: Probe) -> None:
-        with self._lock:
-            self._probes[probe.value] = probe
-
-    def loaded(self, probe: str, user_agent: str, client: str) -> bool:
-        """The page reports it loaded; a probe counts once. False for an unknown or used probe."""
-        with self._lock:
-            self.page_loads += 1
-            if not probe:
-                return True
-            found = self._probes.pop(probe, None)
-        if found is None:
-            logger.warning("tablet: %s reported a page load with an unknown or used probe", client)
-            return False
-        found._hit(user_agent[:300], client)
-        logger.info("tablet: the page loaded on %s after %.2f s (%s)", client, found.seconds, found.user_agent)
-        return True
-
-    def process_request(self, request: socket.socket, client_address: Any) -> None:
-        with self._lock:
-            if self.stopping or len(self._active) >= self.max_connections:
-                full = True
-            else:
-                full = False
-                thread = threading.Thread(target=self._serve, args=(request, client_address),
-                                          name="tablet-client", daemon=True)
-                self._active[thread] = request
-        if full:
-            logger.warning("tablet: %d connections open, refusing %s", self.max_connections, client_address[0])
-            try:
-                request.settimeout(1.0)
-                request.sendall(b"HTTP/1.0 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
-            except OSError:
-                pass
-            self.shutdown_request(request)
-            return
-        thread.start()
-
-    def _serve(self, request: socket.socket, client_address: Any) -> None:
-        try:
-            self.finish_request(request, client_address)
-        except Exception:
-            logger.warning("tablet: error serving %s", client_address[0], exc_info=True)
-        finally:
-            with self._lock:
-                self._active.pop(threading.current_thread(), None)
-                self.shutdown_request(request)
-
-    def close_clients(self, timeout: float) -> list[threading.Thread]:
-        """Shut every open connection, join the threads; return those still alive."""
-        with self._lock:
-            active = dict(self._active)
-            for sock in active.values():
-                try:
-                    sock.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
-        deadline = time.monotonic() + timeout
-        for thread in active:
-            thread.join(max(0.0, deadline - time.monotonic()))
-        return [t for t in active if t.is_alive()]
-
-
 class TabletServer:
     """Serves the tablet page, the MJPEG stream of overlay frames and a JSON status, under a token.
 
@@ -253,12 +187,12 @@ class TabletServer:
     host : str, default="127.0.0.1"
         Address to bind; loopback unless the robot's tablet must reach it over the network.
     port : int, default=0
-        0 picks a free port; read it from :attr:`port` or :attr:`url` after :meth:`start`.
+        0 picks a free port; read it from :attr:`port` or :attr:`url` once serving.
     jpeg_quality : int, default=80
     max_connections : int, default=32
         Open connections beyond this get a 503.
     client_timeout : float, default=10.0
-        Seconds a client may stall reading a request or receiving a frame before it is dropped.
+        Seconds a client may stall sending its request or receiving a frame before it is dropped.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *, jpeg_quality: int = 80,
@@ -272,34 +206,117 @@ class TabletServer:
         self.host = host
         self._requested_port = int(port)
         self._quality = int(jpeg_quality)
-        self._max_connections = int(max_connections)
-        self._client_timeout = float(client_timeout)
+        self.max_connections = int(max_connections)
+        self.client_timeout = float(client_timeout)
+        self.page = (PAGE, PAGE_CSP)
+        self.feed = _Feed()
+        self.ended = False
+        self.stopping = False
         self._token = secrets.token_urlsafe(24)
-        self._feed = _Feed()
-        self._server: _Server | None = None
+        self._lock = threading.Lock()
+        self._refused = 0
+        self._page_loads = 0
+        self._probes: dict[str, Probe] = {}
+        self._server: GatedServer | None = None
+        self._runner: web.ServerRunner | None = None
+        self._port: int | None = None
         self._thread: threading.Thread | None = None
+        self._thread_loop: asyncio.AbstractEventLoop | None = None
 
-    def start(self) -> TabletServer:
-        """Bind and serve in a background thread."""
-        if self._server is not None:
+    # ------------------------------------------------------------------ serving on a loop
+    async def open(self) -> TabletServer:
+        """Bind and serve on the running loop (the controller's)."""
+        if self._runner is not None:
             raise RuntimeError("tablet server already started")
+        self.feed.bind(asyncio.get_running_loop())
+        self._server = GatedServer(self)
+        runner = web.ServerRunner(self._server, shutdown_timeout=STOP_GRACE_S)
+        await runner.setup()
         try:
-            self._server = _Server((self.host, self._requested_port), self._feed, self._token,
-                                   max_connections=self._max_connections, client_timeout=self._client_timeout)
+            site = web.TCPSite(runner, self.host, self._requested_port, backlog=16)
+            await site.start()
         except OSError as exc:
-            raise OSError(f"tablet: cannot listen on {self.host}:{self._requested_port}: {exc.strerror or exc}") from exc
-        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05},
-                                        name="tablet-server", daemon=True)
-        self._thread.start()
+            await runner.cleanup()
+            raise OSError(f"tablet: cannot listen on {self.host}:{self._requested_port}: "
+                          f"{exc.strerror or exc}") from exc
+        self._runner, self._port = runner, int(runner.addresses[0][1])
         logger.info("tablet page at %s<token>/", self.base_url)
         return self
 
+    async def aclose(self) -> None:
+        """Stop serving: end the page, close every connection. Idempotent."""
+        runner, self._runner = self._runner, None
+        if runner is None:
+            return
+        self.end()
+        self.stopping = True
+        await runner.cleanup()
+        logger.info("tablet server stopped")
+
+    async def __aenter__(self) -> TabletServer:  # noqa: PYI034
+        return await self.open()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    # ------------------------------------------------------------------ serving on a loop of its own
+    def start(self) -> TabletServer:
+        """Bind and serve on a loop of its own, in a background thread (for callers without a loop)."""
+        if self._runner is not None or self._thread is not None:
+            raise RuntimeError("tablet server already started")
+        loop = asyncio.new_event_loop()
+        ready: concurrent.futures.Future[None] = concurrent.futures.Future()
+
+        def serve() -> None:
+            asyncio.set_event_loop(loop)
+            try:
+                loop.run_until_complete(self.open())
+            except BaseException as exc:  # noqa: BLE001 - handed to start()
+                ready.set_exception(exc)
+                loop.close()
+                return
+            ready.set_result(None)
+            loop.run_forever()
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+
+        self._thread_loop = loop
+        self._thread = threading.Thread(target=serve, name="tablet-server", daemon=True)
+        self._thread.start()
+        try:
+            ready.result()
+        except BaseException:
+            self._thread.join()
+            self._thread = self._thread_loop = None
+            raise
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the server :meth:`start` started, close every connection, end its thread. Idempotent."""
+        thread, loop = self._thread, self._thread_loop
+        if thread is None or loop is None:
+            return
+        try:
+            asyncio.run_coroutine_threadsafe(self.aclose(), loop).result(timeout)
+        except concurrent.futures.TimeoutError:
+            logger.warning("tablet: the server did not stop within %.1f s", timeout)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(timeout)
+        self._thread = self._thread_loop = None
+
+    def __enter__(self) -> TabletServer:  # noqa: PYI034
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ where and who
     @property
     def port(self) -> int:
         """The bound port (the ephemeral one when constructed with port=0)."""
-        if self._server is None:
+        if self._port is None:
             raise RuntimeError("tablet server not started")
-        return int(self._server.server_address[1])
+        return self._port
 
     @property
     def base_url(self) -> str:
@@ -315,25 +332,59 @@ class TabletServer:
     @property
     def refused(self) -> int:
         """Requests refused for want of the session's token."""
-        return self._server.refused if self._server is not None else 0
+        return self._refused
 
     @property
     def page_loads(self) -> int:
         """Times the page reported that it loaded."""
-        return self._server.page_loads if self._server is not None else 0
+        return self._page_loads
+
+    @property
+    def connections(self) -> int:
+        """Connections open now."""
+        return self._server.open_connections if self._server is not None else 0
+
+    def has_token(self, first_segment: str) -> bool:
+        """Whether a request's first path segment is the session's token (compared in constant time)."""
+        return hmac.compare_digest(first_segment.encode("utf-8", "replace"), self._token.encode("ascii"))
+
+    def refuse(self, client: str) -> None:
+        with self._lock:
+            self._refused += 1
+            n = self._refused
+        if n <= REFUSALS_LOGGED or n % 100 == 0:
+            logger.warning("tablet: refused a request from %s without the session's token (%d refused so far)",
+                           client, n)
 
     def probe(self) -> Probe:
         """A one-time probe: show its URL on the tablet, then ``wait`` for the page to report back."""
-        if self._server is None:
+        if self._port is None:
             raise RuntimeError("tablet server not started")
         value = secrets.token_urlsafe(16)
         probe = Probe(value, f"{self.url}?probe={value}", time.monotonic())
-        self._server.add_probe(probe)
+        with self._lock:
+            self._probes[probe.value] = probe
         return probe
 
+    def loaded(self, probe: str, user_agent: str, client: str) -> bool:
+        """The page reports it loaded; a probe counts once. False for an unknown or used probe."""
+        with self._lock:
+            self._page_loads += 1
+            if not probe:
+                return True
+            found = self._probes.pop(probe, None)
+        if found is None:
+            logger.warning("tablet: %s reported a page load with an unknown or used probe", client)
+            return False
+        found._hit(user_agent[:300], client)
+        logger.info("tablet: the page loaded on %s after %.2f s (%s)", client, found.seconds, found.user_agent)
+        return True
+
+    # ------------------------------------------------------------------ what is shown
     def update(self, frame_bgr: np.ndarray | None, *, rep: int | None = None, instruction: str | None = None,
                status_extra: Mapping[str, Any] | None = None) -> None:
-        """Publish a new frame (JPEG-encoded here, once) and/or status; None leaves a value as it was.
+        """Publish a new frame (JPEG-encoded here, once, in the caller's thread) and/or status; None
+        leaves a value as it was.
 
         Thread-safe. ``status_extra`` replaces the previous extra keys of ``/status``; it must be
         JSON-serialisable and must not reuse the core keys.
@@ -357,38 +408,20 @@ class TabletServer:
                 json.dumps(extra, allow_nan=False)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"status_extra: not JSON-serialisable: {exc}") from exc
-        self._feed.publish(jpeg, size, None if rep is None else int(rep), instruction, extra)
+        self.feed.publish(jpeg, size, None if rep is None else int(rep), instruction, extra)
+
+    async def publish(self, frame_bgr: np.ndarray | None, **status: Any) -> None:
+        """:meth:`update` in a worker thread: the JPEG encoding stays off the event loop."""
+        await asyncio.to_thread(self.update, frame_bgr, **status)
 
     def status(self) -> dict[str, Any]:
         """What ``status`` would answer now."""
-        return self._feed.snapshot()
+        return self.feed.snapshot()
 
     def end(self) -> None:
         """The session is over: streams stop now, the token's routes answer 410. Idempotent."""
-        self._feed.close()
-        if self._server is not None and not self._server.ended:
-            self._server.ended = True
+        self.feed.close()
+        if not self.ended:
+            self.ended = True
             logger.info("tablet: session page ended (%d page loads, %d requests refused)",
-                        self._server.page_loads, self._server.refused)
-
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop serving, close every connection and join every thread. Idempotent."""
-        server, thread = self._server, self._thread
-        if server is None or thread is None:
-            return
-        self.end()
-        server.stopping = True
-        server.shutdown()
-        thread.join(timeout)
-        stuck = server.close_clients(timeout)
-        server.server_close()
-        if thread.is_alive() or stuck:
-            logger.warning("tablet: %d thread(s) still running after stop", len(stuck) + thread.is_alive())
-        self._thread = None
-        logger.info("tablet server stopped")
-
-    def __enter__(self) -> TabletServer:  # noqa: PYI034 (typing.Self needs Python 3.11)
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+                        self._page_loads, self._refused)

@@ -1,200 +1,256 @@
-"""The tablet server's HTTP handler: the session's page under its token, strict limits, plain errors.
+"""The tablet server's HTTP side on aiohttp: a strict gate in front, the session's routes behind it.
 
 Routes, all under ``/<token>/`` (the session's unguessable token, given to the tablet in the URL it
 is told to show): ``/<token>/`` the page, ``stream.mjpg`` the live view, ``status`` the rep count
 and instruction, ``loaded`` the page's report that it loaded (with ``?probe=`` the one-time probe of
-``coach doctor``). Anything without the token, or with a wrong one, is 403 with nothing streamed,
-counted and logged (but ``/favicon.ico``, which browsers ask for by themselves, is a plain 404);
-after the session ended the token's routes answer 410. Only GET and HEAD, no
-request bodies, request line and headers capped at 8 KiB, one request per connection (HTTP/1.0).
+``coach doctor``).
+
+The gate (:class:`GatedHandler`, aiohttp's connection protocol with the request head checked as
+it arrives, before aiohttp parses it) answers on its own, in plain text, and closes: more than
+``max_connections`` open (503); a request line over ``MAX_REQUEST_LINE`` bytes (414) or headers over
+``MAX_HEADER_BYTES`` in all (431); no head within ``client_timeout`` (closed); an HTTP/0.9 request
+(400); a method other than GET and HEAD (405); a request body (413); ``/favicon.ico``, which browsers
+ask for by themselves (404); anything without the token, or with a wrong one (403, nothing
+streamed, counted and logged). What passes is an HTTP/1.0 request of the session (one request per
+connection): after the session ended its routes answer 410; ``/<token>`` is redirected to
+``/<token>/``; any other route is 404. Every answer says ``Cache-Control: no-store``.
 """
 from __future__ import annotations
 
-import io
+import asyncio
 import json
 import logging
-import select
-import socket
 from collections.abc import Mapping
-from http.server import BaseHTTPRequestHandler
+from http import HTTPStatus
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs
 
+from aiohttp import web
+from aiohttp.http import HttpVersion10
+
 if TYPE_CHECKING:
-    from adapters.tablet import _Server
+    from adapters.tablet import TabletServer
 
 logger = logging.getLogger(__name__)
 
 MAX_REQUEST_LINE = 8192
 MAX_HEADER_BYTES = 8192
 BOUNDARY = "frame"
-REPEAT_AFTER = 0.2  # seconds before a held frame is sent again (see _Handler._stream)
+REPEAT_AFTER = 0.2  # seconds before a held frame is sent again (see stream)
 PAGE_ROUTES = ("", "stream.mjpg", "status", "loaded")  # below /<token>/
+SERVER_NAME = "pepper-coach-tablet"
+HEADERS = {"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer",
+           "Connection": "close", "Server": SERVER_NAME}
+PLAIN = "text/plain; charset=utf-8"
+DISCARD_S = 1.0  # after the gate's own answer, the client has this long to close its end
 
 
-class _Handler(BaseHTTPRequestHandler):
-    """One request per connection (HTTP/1.0), the session's routes, strict limits."""
+def plain_answer(code: int, message: str = "", extra: Mapping[str, str] | None = None) -> bytes:
+    """A whole plain-text HTTP/1.0 answer, for the gate (the standard pages would echo request text)."""
+    reason = HTTPStatus(code).phrase
+    body = (f"{code} {reason}" + (f": {message}" if message else "") + "\n").encode("utf-8", "replace")
+    headers = {"Content-Type": PLAIN, **HEADERS, "Content-Length": str(len(body)), **(extra or {})}
+    head = f"HTTP/1.0 {code} {reason}\r\n" + "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n"
+    return head.encode("latin-1") + body
 
-    server: _Server
-    server_version = "pepper-coach-tablet"
-    protocol_version = "HTTP/1.0"
 
-    def version_string(self) -> str:
-        return self.server_version
+def head_verdict(head: bytes, tablet: TabletServer, client: str) -> bytes | None:
+    """The gate's own answer to a complete request head, or None to let it through."""
+    line, _, rest = head.partition(b"\n")
+    parts = line.decode("latin-1").split()
+    if len(parts) != 3 or not parts[2].startswith("HTTP/1."):
+        return plain_answer(400, "HTTP/0.9 requests are not served" if len(parts) == 2 else "bad request line")
+    method, target = parts[0], parts[1]
+    if method not in ("GET", "HEAD"):
+        return plain_answer(405, "only GET and HEAD", {"Allow": "GET, HEAD"})
+    headers = {}
+    for field in rest.decode("latin-1").splitlines():
+        name, _, value = field.partition(":")
+        headers[name.strip().lower()] = value.strip()
+    if "transfer-encoding" in headers or headers.get("content-length", "0") != "0":
+        return plain_answer(413, "request bodies are not accepted")
+    path = target.partition("?")[0]
+    if path == "/favicon.ico":  # browsers ask for it on their own: no page there, and no intruder
+        return plain_answer(404)
+    first = path[1:].partition("/")[0] if path.startswith("/") else ""
+    if not tablet.has_token(first):
+        tablet.refuse(client)
+        return plain_answer(403)
+    return None
 
-    def setup(self) -> None:
-        self.timeout = self.server.client_timeout
-        super().setup()
 
-    def handle(self) -> None:
-        self.close_connection = True
-        self.command, self.request_version, self.requestline, self.path = "", "HTTP/1.0", "", ""
-        try:
-            self._handle_request()
-        except (TimeoutError, ConnectionError) as exc:
-            logger.debug("tablet client %s: %s", self.client_address[0], exc)
+class GatedHandler(web.RequestHandler):
+    """aiohttp's connection protocol with the gate in front: the head is checked as it arrives."""
 
-    def _handle_request(self) -> None:
-        raw = self.rfile.readline(MAX_REQUEST_LINE + 1)
-        if not raw:
+    def __init__(self, manager: GatedServer, **kwargs: Any) -> None:
+        super().__init__(manager, **kwargs)
+        self._gate = manager
+        self._head = b""
+        self._passed = False
+        self._counted = False
+        self._timer: asyncio.TimerHandle | None = None
+        self._discarding = False
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        gate = self._gate
+        if gate.open_connections >= gate.tablet.max_connections or gate.tablet.stopping:
+            logger.warning("tablet: %d connections open, refusing another", gate.open_connections)
+            self._answer(plain_answer(503), transport)
             return
-        if len(raw) > MAX_REQUEST_LINE:
-            self.send_error(414, f"request line longer than {MAX_REQUEST_LINE} bytes")
-            return
-        self.raw_requestline = raw
-        header_block = self._read_header_block()
-        if header_block is None:
-            self.send_error(431, f"request headers longer than {MAX_HEADER_BYTES} bytes")
-            return
-        socket_file, self.rfile = self.rfile, io.BytesIO(header_block)
-        try:
-            parsed = self.parse_request()
-        finally:
-            self.rfile = socket_file
-        if not parsed:
-            return
-        if self.request_version == "HTTP/0.9":
-            self.send_error(400, "HTTP/0.9 requests are not served")
-            return
-        self._dispatch()
+        gate.open_connections += 1
+        self._counted = True
+        super().connection_made(transport)
+        self._timer = asyncio.get_running_loop().call_later(gate.tablet.client_timeout, self._too_slow)
 
-    def _read_header_block(self) -> bytes | None:
-        """Header lines up to the blank line, or None once they pass the cap."""
-        lines, total = [], 0
-        while True:
-            line = self.rfile.readline(MAX_HEADER_BYTES + 1 - total)
-            total += len(line)
-            if total > MAX_HEADER_BYTES:
-                return None
-            lines.append(line)
-            if line in (b"\r\n", b"\n", b""):
-                return b"".join(lines)
+    def connection_lost(self, exc: BaseException | None) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._counted:
+            self._counted = False
+            self._gate.open_connections -= 1
+            super().connection_lost(exc)
 
-    def _dispatch(self) -> None:
-        if self.command not in ("GET", "HEAD"):
-            self._send(405, b"only GET and HEAD\n", "text/plain; charset=utf-8", {"Allow": "GET, HEAD"})
+    def _too_slow(self) -> None:
+        if not self._passed and self.transport is not None:
+            logger.debug("tablet: a client sent no request within %.1f s", self._gate.tablet.client_timeout)
+            self.transport.close()
+
+    def _answer(self, data: bytes, transport: asyncio.BaseTransport | None = None) -> None:
+        """Answer on the gate's own and end the connection: the answer, then our end of it; what the
+        client still sends is read and dropped until it closes too (closing on unread data would
+        reset the connection under the answer)."""
+        transport = transport or self.transport
+        self._discarding = True
+        if self._timer is not None:
+            self._timer.cancel()
+        if transport is None:
             return
-        length = (self.headers.get("Content-Length") or "0").strip()
-        if self.headers.get("Transfer-Encoding") is not None or length != "0":
-            self.send_error(413, "request bodies are not accepted")
+        transport.write(data)  # type: ignore[attr-defined]
+        if transport.can_write_eof():  # type: ignore[attr-defined]
+            transport.write_eof()  # type: ignore[attr-defined]
+        self._timer = asyncio.get_running_loop().call_later(DISCARD_S, transport.close)
+
+    def eof_received(self) -> bool | None:
+        if self._discarding:
+            return None  # the client is done too: close
+        return super().eof_received()
+
+    def data_received(self, data: bytes) -> None:
+        if self._discarding:
             return
-        # The target as sent: parse_request folds a leading "//" into "/", which is not a route here.
-        target = self.requestline.split()[1]
-        path, _, query = target.partition("?")
-        first, slash, route = path[1:].partition("/") if path.startswith("/") else ("", "", "")
-        access = self.server.access(first)
-        if path == "/favicon.ico":  # browsers ask for it on their own: no page there, and no intruder
-            self.send_error(404)
-        elif access == "refused":
-            self.server.refuse(self.client_address[0])
-            self.send_error(403)
-        elif access == "ended":
-            self.send_error(410, "the session has ended")
-        elif not slash:
-            self._send(301, b"", "text/plain; charset=utf-8", {"Location": f"/{first}/"})
-        elif route not in PAGE_ROUTES:
-            self.send_error(404)
-        elif route == "":
-            page, csp = self.server.page
-            self._send(200, page, "text/html; charset=utf-8", {"Content-Security-Policy": csp})
-        elif route == "status":
-            body = json.dumps(self.server.feed.snapshot(), allow_nan=False).encode("utf-8")
-            self._send(200, body, "application/json")
-        elif route == "loaded":
-            probe = (parse_qs(query).get("probe") or [""])[0]
-            ok = self.server.loaded(probe, self.headers.get("User-Agent") or "", self.client_address[0])
-            self._send(204 if ok else 403, b"", "text/plain; charset=utf-8")
-        else:
-            self._stream()
-
-    def _headers(self, code: int, content_type: str, extra: Mapping[str, str]) -> None:
-        self.send_response(code)
-        self.send_header("Content-Type", content_type)
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.send_header("Referrer-Policy", "no-referrer")
-        self.send_header("Connection", "close")
-        for name, value in extra.items():
-            self.send_header(name, value)
-        self.end_headers()
-
-    def _send(self, code: int, body: bytes, content_type: str, extra: Mapping[str, str] | None = None) -> None:
-        self._headers(code, content_type, {"Content-Length": str(len(body)), **(extra or {})})
-        if self.command != "HEAD":
-            self.wfile.write(body)
-
-    def send_error(self, code: int, message: str | None = None, explain: str | None = None) -> None:
-        """Plain-text errors (the standard HTML page would echo request text back)."""
-        reason = self.responses.get(code, ("error",))[0]
-        logger.debug("tablet %s: %d %s", self.client_address[0], code, message or reason)
-        text = f"{code} {reason}" + (f": {message}" if message else "") + "\n"
-        self._send(code, text.encode("utf-8", "replace"), "text/plain; charset=utf-8")
-
-    def _stream(self) -> None:
-        self._headers(200, f"multipart/x-mixed-replace; boundary={BOUNDARY}", {"Pragma": "no-cache"})
-        if self.command == "HEAD":
+        if self._passed:
+            super().data_received(data)
             return
-        feed = self.server.feed
-        feed.add_client(+1)
-        try:
-            # Each part ends with the next boundary at once, and a frame that no newer one follows
-            # within REPEAT_AFTER is sent once more: Chromium shows a part only when the next part
-            # begins, so a held pose (or the first frame) would otherwise never appear.
-            self.wfile.write(f"--{BOUNDARY}\r\n".encode("ascii"))
-            seen, repeated, last = 0, True, b""
-            while not feed.closed:
-                jpeg, newest = feed.wait_newer(seen, timeout=0.5 if repeated else REPEAT_AFTER)
-                if jpeg is None:
-                    if not repeated:
-                        jpeg, repeated = last, True
-                    elif self._peer_closed():
-                        break
-                    else:
-                        continue
+        self._head += data
+        line_end = self._head.find(b"\n")
+        if (line_end < 0 and len(self._head) > MAX_REQUEST_LINE) or line_end + 1 > MAX_REQUEST_LINE:
+            self._answer(plain_answer(414, f"request line longer than {MAX_REQUEST_LINE} bytes"))
+            return
+        if line_end < 0:
+            return
+        crlf, lf = self._head.find(b"\r\n\r\n", line_end - 1), self._head.find(b"\n\n", line_end)
+        ends = [i + 4 for i in (crlf,) if i >= 0] + [i + 2 for i in (lf,) if i >= 0]
+        block = (min(ends) if ends else len(self._head)) - line_end - 1  # header lines and the blank line
+        if block > MAX_HEADER_BYTES:
+            self._answer(plain_answer(431, f"request headers longer than {MAX_HEADER_BYTES} bytes"))
+            return
+        is_09 = len(self._head[:line_end].split()) == 2  # "GET /": no version, no headers follow
+        if not ends and not is_09:
+            return
+        peer = self.transport.get_extra_info("peername") if self.transport is not None else None
+        verdict = head_verdict(self._head, self._gate.tablet, peer[0] if peer else "?")
+        if verdict is not None:
+            self._answer(verdict)
+            return
+        self._passed = True
+        if self._timer is not None:
+            self._timer.cancel()
+        head, self._head = self._head, b""
+        super().data_received(head)
+
+
+class GatedServer(web.Server):
+    """aiohttp's low-level server making :class:`GatedHandler` connections; requests are HTTP/1.0."""
+
+    def __init__(self, tablet: TabletServer) -> None:
+        super().__init__(self._route, request_factory=self._one_shot, max_line_size=MAX_REQUEST_LINE,
+                         max_field_size=MAX_HEADER_BYTES, access_log=None)
+        self.tablet = tablet
+        self.open_connections = 0
+
+    def __call__(self) -> GatedHandler:
+        return GatedHandler(self, loop=self._loop, **self._kwargs)
+
+    def _one_shot(self, message: Any, payload: Any, protocol: Any, writer: Any, task: Any) -> web.BaseRequest:
+        """Every request answered as HTTP/1.0 and its connection closed: one request per connection,
+        and the MJPEG stream sent as it is (no chunked encoding)."""
+        message = message._replace(version=HttpVersion10, should_close=True)
+        return web.BaseRequest(message, payload, protocol, writer, task, self._loop)
+
+    async def _route(self, request: web.BaseRequest) -> web.StreamResponse:
+        tablet = self.tablet
+        path, _, _ = request.raw_path.partition("?")
+        first, slash, route = path[1:].partition("/")
+        if tablet.ended:
+            return answer(410, "the session has ended")
+        if not slash:
+            return web.Response(status=301, body=b"", content_type="text/plain", charset="utf-8",
+                                headers={**HEADERS, "Location": f"/{first}/"})
+        if route not in PAGE_ROUTES:
+            return answer(404)
+        if route == "":
+            page, csp = tablet.page
+            return web.Response(body=page, content_type="text/html", charset="utf-8",
+                                headers={**HEADERS, "Content-Security-Policy": csp})
+        if route == "status":
+            body = json.dumps(tablet.status(), allow_nan=False).encode("utf-8")
+            return web.Response(body=body, content_type="application/json", headers=HEADERS)
+        if route == "loaded":
+            probe = (parse_qs(request.query_string).get("probe") or [""])[0]
+            ok = tablet.loaded(probe, request.headers.get("User-Agent") or "", request.remote or "?")
+            return web.Response(status=204 if ok else 403, headers=HEADERS)
+        return await stream(request, tablet)
+
+
+def answer(code: int, message: str = "") -> web.Response:
+    reason = HTTPStatus(code).phrase
+    text = f"{code} {reason}" + (f": {message}" if message else "") + "\n"
+    return web.Response(status=code, text=text, content_type="text/plain", charset="utf-8", headers=HEADERS)
+
+
+async def stream(request: web.BaseRequest, tablet: TabletServer) -> web.StreamResponse:
+    """The live view as MJPEG: every client is sent the latest frame when it is ready for one, so a
+    slow client skips frames instead of queueing them; a client that stalls ``client_timeout`` on a
+    frame is dropped.
+
+    Each part ends with the next boundary at once, and a frame that no newer one follows within
+    ``REPEAT_AFTER`` is sent once more: Chromium shows a part only when the next part begins, so a
+    held pose (or the first frame) would otherwise never appear."""
+    response = web.StreamResponse(headers={**HEADERS, "Pragma": "no-cache",
+                                           "Content-Type": f"multipart/x-mixed-replace; boundary={BOUNDARY}"})
+    await response.prepare(request)
+    if request.method == "HEAD":
+        return response
+    feed, timeout = tablet.feed, tablet.client_timeout
+    feed.clients += 1
+    try:
+        await asyncio.wait_for(response.write(f"--{BOUNDARY}\r\n".encode("ascii")), timeout)
+        seen, repeated, last = 0, True, b""
+        while not feed.closed:
+            jpeg, newest = await feed.wait_newer(seen, timeout=0.5 if repeated else REPEAT_AFTER)
+            if jpeg is None:
+                if not repeated:
+                    jpeg, repeated = last, True
+                elif request.transport is None or request.transport.is_closing():
+                    break  # the client hung up between frames
                 else:
-                    seen, repeated, last = newest, False, jpeg
-                head = f"Content-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
-                self.wfile.write(head + jpeg + f"\r\n--{BOUNDARY}\r\n".encode("ascii"))
-        except OSError as exc:  # the client went away, or stop() shut its socket
-            logger.debug("tablet stream to %s ended: %s", self.client_address[0], exc)
-        finally:
-            feed.add_client(-1)
-
-    def _peer_closed(self) -> bool:
-        """Between frames, notice a client that hung up (else it holds a thread until the next frame)."""
-        readable, _, _ = select.select([self.connection], [], [], 0)
-        if not readable:
-            return False
-        try:
-            return self.connection.recv(1, socket.MSG_PEEK) == b""
-        except OSError:
-            return True
-
-    def log_request(self, code: int | str = "-", size: int | str = "-") -> None:
-        """The request line holds the session's token: log the route only."""
-        parts = self.requestline.split()[1].partition("?")[0].split("/", 2) if self.requestline else []
-        route = parts[2] if len(parts) > 2 else ""
-        logger.debug("tablet %s: %s /<token>/%s %s", self.client_address[0], self.command, route, code)
-
-    def log_message(self, format: str, *args: Any) -> None:
-        logger.debug("tablet %s: " + format, self.client_address[0], *args)
+                    continue
+            else:
+                seen, repeated, last = newest, False, jpeg
+            head = f"Content-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n".encode("ascii")
+            await asyncio.wait_for(response.write(head + jpeg + f"\r\n--{BOUNDARY}\r\n".encode("ascii")), timeout)
+    except (OSError, asyncio.TimeoutError) as exc:  # the client went away or stalled, or stop() closed it
+        logger.debug("tablet stream to %s ended: %s", request.remote, exc)
+    finally:
+        feed.clients -= 1
+    return response

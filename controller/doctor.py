@@ -167,16 +167,13 @@ async def _tablet(robot: NaoqiRobot, services: set[str], options: DoctorOptions)
 
 
 async def _tablet_page(robot: NaoqiRobot, options: DoctorOptions) -> Check:
-    server = TabletServer(host=options.tablet_host).start()
-    try:
+    async with TabletServer(host=options.tablet_host) as server:
         probe = server.probe()
         await robot.show_tablet(probe.url)
         try:
             loaded = await asyncio.to_thread(probe.wait, options.tablet_timeout)
         finally:
             await robot.hide_tablet()
-    finally:
-        server.stop()
     if not loaded:
         return Check("tablet page", FAIL, f"the tablet did not load {server.base_url} within "
                                           f"{options.tablet_timeout:g} s",

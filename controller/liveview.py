@@ -5,7 +5,10 @@ when its error exceeds ``d_t,pose``. :class:`LiveView` listens to ``coach/<robot
 ``coach/<robot>/feedback``, draws the latest pose on the latest camera frame (shared with the pose
 loop through an :class:`~adapters.frames.FrameFeed`, or a plain background) with
 :func:`adapters.overlay.draw_overlay`, and hands it to the :class:`~adapters.tablet.TabletServer` a
-few times a second. When it stops, the tablet server stops streaming (the session's page is dead).
+few times a second; drawing and JPEG encoding run in a worker thread, off the event loop. Poses and
+feedback are decoded once into :class:`~gwr.messages.Pose` and :class:`~gwr.messages.Feedback`;
+one that does not follow the wire contract is dropped and counted (:attr:`LiveView.dropped`). When
+it stops, the tablet server stops streaming (the session's page is dead).
 It also keeps, per repetition, what the session report plots: the per-frame ``d_pose`` and the
 frame with the most red joints.
 """
@@ -24,7 +27,7 @@ from adapters.frames import FrameFeed
 from adapters.overlay import draw_overlay
 from adapters.robot import grey_frame
 from adapters.tablet import TabletServer
-from gwr.messages import DEFAULT_PREFIX, key
+from gwr.messages import DEFAULT_PREFIX, Feedback, MessageError, Pose, key
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +70,7 @@ class LiveView:
         self.rep: int | None = None
         self.traces: dict[int, RepTrace] = {}
         self.frames_drawn = 0
+        self.dropped = 0  # poses and feedback that did not follow the wire contract
         self._poses: OrderedDict[int, list[list[float]]] = OrderedDict()
         self._feedback_at = -np.inf
         self._rep_offset = 0
@@ -103,24 +107,30 @@ class LiveView:
             self.rep = int(change["rep"])
 
     # ------------------------------------------------------------------ bus input (on the loop)
-    def _on_pose(self, _key: str, payload: dict[str, Any]) -> None:
-        kps = payload.get("keypoints")
-        if not isinstance(kps, list) or len(kps) != 25:
-            return
-        self.keypoints = np.asarray(kps, dtype=np.float64)
-        seq = payload.get("seq")
-        if isinstance(seq, int):
-            self._poses[seq] = kps
-            while len(self._poses) > POSE_MEMORY:
-                self._poses.popitem(last=False)
+    def _decoded(self, kind: type[Pose] | type[Feedback], payload: Any) -> Any:
+        try:
+            return kind.from_dict(payload)
+        except MessageError as exc:
+            self.dropped += 1
+            logger.debug("live view: dropped a %s (%s); %d dropped so far", kind.__name__, exc, self.dropped)
+            return None
 
-    def _on_feedback(self, _key: str, payload: dict[str, Any]) -> None:
-        red = payload.get("joint_red")
-        if not isinstance(red, list) or len(red) != 25:
+    def _on_pose(self, _key: str, payload: Any) -> None:
+        pose = self._decoded(Pose, payload)
+        if pose is None:
             return
-        self.joint_red = [bool(r) for r in red]
+        self.keypoints = np.asarray(pose.keypoints, dtype=np.float64)
+        self._poses[pose.seq] = pose.keypoints
+        while len(self._poses) > POSE_MEMORY:
+            self._poses.popitem(last=False)
+
+    def _on_feedback(self, _key: str, payload: Any) -> None:
+        feedback = self._decoded(Feedback, payload)
+        if feedback is None:
+            return
+        self.joint_red = list(feedback.joint_red)
         self._feedback_at = time.monotonic()
-        rep = int(payload.get("rep") or 0)
+        rep = feedback.rep
         if rep < self._last_rep:  # the service started counting again (a new start)
             self._rep_offset += self._last_rep
         # feedback during rep k says k - 1 reps are done; the frame that completes rep k already
@@ -129,12 +139,11 @@ class LiveView:
         self._last_rep = rep
         index = self._rep_offset + rep + (0 if finishing else 1)
         trace = self.traces.setdefault(index, RepTrace(index))
-        d = payload.get("d_pose_px")
-        trace.d_pose_px.append(float(d) if isinstance(d, (int, float)) else float("nan"))
+        trace.d_pose_px.append(feedback.d_pose_px)
         n_red = sum(self.joint_red)
         trace.red_counts.append(n_red)
-        pose = self._poses.get(payload.get("seq"))
-        in_rep = isinstance(payload.get("frame"), int) and payload["frame"] > 0  # not the standing between reps
+        pose = self._poses.get(feedback.seq)
+        in_rep = feedback.frame > 0  # not the standing between reps
         if pose is not None and in_rep and (trace.worst is None or n_red > trace.worst[0]):
             trace.worst = (n_red, pose, list(self.joint_red))
 
@@ -145,15 +154,30 @@ class LiveView:
 
     def render(self, frame: np.ndarray) -> np.ndarray:
         """The overlay of the latest pose and feedback on ``frame``."""
-        red = self.joint_red if time.monotonic() - self._feedback_at < FEEDBACK_FRESH_S else None
-        if self.keypoints is None:
+        return self._draw(frame, self.keypoints, self._fresh_red(), self.rep, self.instruction)
+
+    def _fresh_red(self) -> list[bool] | None:
+        """The latest red/green, while it is fresh (``FEEDBACK_FRESH_S``)."""
+        return self.joint_red if time.monotonic() - self._feedback_at < FEEDBACK_FRESH_S else None
+
+    @staticmethod
+    def _draw(frame: np.ndarray, keypoints: np.ndarray | None, red: list[bool] | None, rep: int | None,
+              instruction: str | None) -> np.ndarray:
+        if keypoints is None:
             return frame
-        return draw_overlay(frame, self.keypoints, red, rep=self.rep, instruction=self.instruction)
+        return draw_overlay(frame, keypoints, red, rep=rep, instruction=instruction)
+
+    def _show(self, frame: np.ndarray, keypoints: np.ndarray | None, red: list[bool] | None, rep: int | None,
+              instruction: str | None) -> None:
+        """Draw and hand to the tablet (JPEG-encoded there): in a worker thread."""
+        assert self.tablet is not None
+        self.tablet.update(self._draw(frame, keypoints, red, rep, instruction), rep=rep, instruction=instruction or "")
 
     async def _draw_loop(self) -> None:
         assert self.tablet is not None
         while True:
-            frame = self.render(self._frame())
-            self.tablet.update(frame, rep=self.rep, instruction=self.instruction or "")
+            # what is drawn is taken here, on the loop; the bus callbacks replace it, never change it
+            await asyncio.to_thread(self._show, self._frame(), self.keypoints, self._fresh_red(), self.rep,
+                                    self.instruction)
             self.frames_drawn += 1
             await asyncio.sleep(self.refresh_s)

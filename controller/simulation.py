@@ -119,8 +119,8 @@ async def _simulate(scenario: Scenario, behaviour: Behaviour, place: Place, mode
         signals = stack.enter_context(StopSignals())
         peppers = PepperSlot(pose_camera(user.avatar, lambda: user.joints))
         undo_later(stack, "simulated Pepper", peppers.stop)
-        tablet = TabletServer().start()
-        undo_later(stack, "tablet", tablet.stop)
+        tablet = await TabletServer().open()  # on this loop
+        undo_later(stack, "tablet", tablet.aclose)
         bus = ZenohBus(default_config(), loop=loop)
         undo_later(stack, "controller bus", bus.close)
         service: ServiceHost

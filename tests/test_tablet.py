@@ -394,7 +394,8 @@ def test_stop_ends_streams_idle_connections_and_threads() -> None:
     idle = _connect(server)  # connected, never sends a request
     try:
         stream.part()
-        assert _wait(lambda: len(_tablet_threads()) == 3)  # server loop, stream, idle
+        assert _wait(lambda: server.connections == 2)  # the stream and the idle one
+        assert len(_tablet_threads()) == 1  # the server's loop
         started = time.monotonic()
         server.stop()
         assert time.monotonic() - started < 2.0
@@ -419,5 +420,5 @@ def test_connections_past_the_limit_get_503() -> None:
         finally:
             for sock in held:
                 sock.close()
-        assert _wait(lambda: len(_tablet_threads()) == 1)
+        assert _wait(lambda: server.connections == 0)
         assert _get(server, _p(server, "status"))[0] == 200

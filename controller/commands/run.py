@@ -142,8 +142,8 @@ async def _run(args: argparse.Namespace, behaviour: Behaviour, model: SubnodeGWR
         tablet_note = await _tablet_problem(robot, args.tablet_host)
         tablet = None
         if tablet_note is None:
-            tablet = TabletServer(host=args.tablet_host).start()
-            undo_later(stack, "tablet", tablet.stop)
+            tablet = await TabletServer(host=args.tablet_host).open()  # on this loop
+            undo_later(stack, "tablet", tablet.aclose)
         service_bus = ZenohBus(default_config())
         undo_later(stack, "service bus", service_bus.close)
         bus = ZenohBus(default_config(connect=service_bus.locators()), loop=loop)
