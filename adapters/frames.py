@@ -20,15 +20,49 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
-from adapters.robot import Robot, RobotConnectionError
+from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, Robot, RobotConnectionError
 
 logger = logging.getLogger(__name__)
 
 NO_FRAME_WAIT_S = 0.05  # the robot had no image: ask again after this
 ERROR_WAIT_S = 0.5  # a failed frame (robot busy, link being re-made): ask again after this
 RATE_WINDOW = 30  # frames over which the rate is measured
+
+
+def fit_frame(image: np.ndarray, width: int = FRAME_WIDTH, height: int = FRAME_HEIGHT, *,
+              crop: bool = False) -> np.ndarray:
+    """``image`` scaled into ``width`` x ``height`` keeping its aspect: whole, centred on black bars
+    (a recording fitted into the coach's frame, a simulated camera's lower resolution), or with
+    ``crop`` centre-cropped to that aspect first so that it fills the frame (a robot's camera image
+    made the coach's 480x320 frame)."""
+    h, w = image.shape[:2]
+    if crop:
+        if w * height > h * width:  # too wide: crop columns
+            crop_w = round(h * width / height)
+            x0 = (w - crop_w) // 2
+            image = image[:, x0:x0 + crop_w]
+        else:  # too tall: crop rows
+            crop_h = round(w * height / width)
+            y0 = (h - crop_h) // 2
+            image = image[y0:y0 + crop_h]
+        if image.shape[:2] != (height, width):
+            image = _resized(image, width, height)
+        return np.ascontiguousarray(image)
+    scale = min(width / w, height / h)
+    new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
+    out = np.zeros((height, width, 3), dtype=np.uint8)
+    top, left = (height - new_h) // 2, (width - new_w) // 2
+    out[top:top + new_h, left:left + new_w] = _resized(image, new_w, new_h)
+    return out
+
+
+def _resized(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area averaging when shrinking, linear when enlarging."""
+    shrinking = image.shape[1] > width or (image.shape[1] == width and image.shape[0] > height)
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
 
 
 @dataclass(frozen=True)

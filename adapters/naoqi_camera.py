@@ -25,11 +25,11 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
+from adapters.frames import fit_frame
 from adapters.naoqi_link import RETRY_NEVER, NaoqiLink, QiCallError
-from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotConnectionError, RobotError
+from adapters.robot import RobotConnectionError, RobotError
 
 logger = logging.getLogger(__name__)
 
@@ -62,23 +62,6 @@ def parse_resolution(text: str) -> int | None:
     if key not in RESOLUTION_NAMES:
         raise ValueError(f"camera resolution {text!r} must be auto or one of {', '.join(RESOLUTION_NAMES)}")
     return RESOLUTION_NAMES[key]
-
-
-def to_paper_frame(image: np.ndarray, width: int = FRAME_WIDTH, height: int = FRAME_HEIGHT) -> np.ndarray:
-    """Centre-crop ``image`` to ``width:height`` aspect and resize it to ``width`` x ``height``."""
-    h, w = image.shape[:2]
-    if w * height > h * width:  # too wide: crop columns
-        crop_w = round(h * width / height)
-        x0 = (w - crop_w) // 2
-        image = image[:, x0:x0 + crop_w]
-    else:  # too tall: crop rows
-        crop_h = round(w * height / width)
-        y0 = (h - crop_h) // 2
-        image = image[y0:y0 + crop_h]
-    if image.shape[:2] != (height, width):
-        interpolation = cv2.INTER_AREA if image.shape[1] > width else cv2.INTER_LINEAR
-        image = cv2.resize(image, (width, height), interpolation=interpolation)
-    return np.ascontiguousarray(image)
 
 
 def image_time(reply: Any) -> float | None:
@@ -233,7 +216,7 @@ class NaoqiCamera:
                 if image is None:
                     return None
                 self.last_image_time = image_time(reply)
-                return to_paper_frame(image)
+                return fit_frame(image, crop=True)
         raise AssertionError("unreachable")
 
     async def measure(self, resolution: int, seconds: float) -> Measurement:

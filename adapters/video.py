@@ -3,7 +3,7 @@
 ``coach pose`` and ``coach record`` read recordings the same way: :func:`open_frames` gives the
 BGR frames of a video (with its frame rate) or of an image folder (in natural order), and
 :func:`estimate_all` runs a pose estimator over them, each frame first fitted into the coach's
-480×320 frame (:func:`fit_frame`, keeping the aspect, on black bars), since the GWR's thresholds
+480×320 frame (:func:`adapters.frames.fit_frame`, keeping the aspect, on black bars), since the GWR's thresholds
 are in its pixels.
 """
 from __future__ import annotations
@@ -19,28 +19,18 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from adapters.frames import fit_frame
 from adapters.pose_estimator import PoseEstimator
+from gwr.params import FRAME_HEIGHT, FRAME_WIDTH
 
 logger = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
-FRAME_SIZE = (480, 320)
+FRAME_SIZE = (FRAME_WIDTH, FRAME_HEIGHT)
 
 
 class RecordingError(ValueError):
     """A recording that cannot be read; the message names the file and the problem."""
-
-
-def fit_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Scale ``frame`` to fit ``width`` x ``height`` keeping its aspect, centred on black bars."""
-    h, w = frame.shape[:2]
-    scale = min(width / w, height / h)
-    new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
-    resized = cv2.resize(frame, (new_w, new_h), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-    out = np.zeros((height, width, 3), dtype=np.uint8)
-    top, left = (height - new_h) // 2, (width - new_w) // 2
-    out[top:top + new_h, left:left + new_w] = resized
-    return out
 
 
 def _natural_key(path: Path) -> list[object]:

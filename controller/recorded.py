@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.cli import UsageError
+from controller.errors import UsageError
 from controller.models import coaching_model
 from gwr.demonstration import Demonstration, DemonstrationParams, analyse
 from gwr.params import GWRParams

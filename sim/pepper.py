@@ -32,7 +32,7 @@ import qi
 
 from adapters.naoqi_link import quiet_qi_logs
 from adapters.robot import grey_frame
-from adapters.video import fit_frame
+from adapters.frames import fit_frame
 from sim.naoqi_services import (
     AUTONOMOUS_ABILITIES,
     COMMON_SERVICES,

@@ -19,7 +19,7 @@ def loaded_modules(statement: str) -> list[str]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("command", ["run", "serve", "doctor"])
+@pytest.mark.parametrize("command", ["run", "serve", "doctor", "pose", "record"])
 def test_a_real_robots_command_loads_nothing_of_the_simulated_world(command: str) -> None:
     modules = loaded_modules(f"import controller.commands.{command}")
     assert f"controller.commands.{command}" in modules

@@ -25,7 +25,6 @@ from adapters.naoqi_camera import (
     K_VGA,
     decode_image,
     parse_resolution,
-    to_paper_frame,
 )
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotError
 from sim.video_device import LINK_RATES, SUBSCRIPTIONS_PER_NAME
@@ -197,7 +196,7 @@ def test_rgb_image_is_decoded_to_bgr_and_bad_sizes_are_refused():
 def test_paper_frame_crop_keeps_the_centre():
     vga = np.zeros((480, 640, 3), dtype=np.uint8)
     vga[240, 320] = 255
-    out = to_paper_frame(vga)
+    out = fit_frame(vga, crop=True)  # the robot's camera image made the coach's frame
     assert out.shape == (320, 480, 3)
     y, x = np.unravel_index(out[..., 0].argmax(), out.shape[:2])
     assert abs(y - 160) <= 1 and abs(x - 240) <= 1

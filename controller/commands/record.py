@@ -23,7 +23,7 @@ import numpy as np
 from adapters.openpose import FILE_SUFFIX, read_sequence
 from adapters.pose_estimator import make_estimator
 from adapters.video import FRAME_SIZE, estimate_all, open_frames
-from controller.cli import UsageError
+from controller.errors import UsageError
 from controller.recorded import DEFAULT_FPS, DEFAULT_KEEP, open_model, record, report
 from controller.recording import add_live_arguments, record_live
 from gwr.demonstration import KEEPS
