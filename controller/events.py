@@ -4,8 +4,9 @@ where the exercise will be scored, and what the tablet should tell them.
 The first verdict after nobody was visible fires ``person_seen`` (and ``person_back``); a change of
 "positioned" fires ``positioned`` / ``not_positioned``. Positioned means framed well on two verdicts
 in a row without moving (``STEADY_OFFSET``): someone walking through the tolerance is not yet
-standing where the exercise will be scored. A verdict on fewer than ``PERSON_MIN_JOINTS`` visible
-joints is nobody (``person_lost`` comes from the service).
+standing where the exercise will be scored. A verdict on fewer than ``MIN_USABLE_JOINTS`` visible
+joints (:data:`gwr.positioning.MIN_USABLE_JOINTS`, the service's own rule for a usable pose) is
+nobody (``person_lost`` comes from the service).
 """
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ from dataclasses import dataclass, field
 
 from gwr.body25 import N_JOINTS
 from gwr.messages import Positioning
+from gwr.positioning import MIN_USABLE_JOINTS
 
 STEADY_OFFSET = 0.01  # fraction of the frame width (~5 px, ~4 cm at 3 m): standing still between verdicts
-PERSON_MIN_JOINTS = 13  # a positioning verdict on fewer visible joints is not a person (gwr.positioning)
 
 
 def instruction(moves: list[str] | tuple[str, ...]) -> str:
@@ -44,7 +45,7 @@ class Perception:
 
     def positioning(self, event: Positioning) -> Verdict | None:
         """Take a verdict in; None when it is nobody (too few joints seen)."""
-        if len(event.missing) > N_JOINTS - PERSON_MIN_JOINTS:
+        if len(event.missing) > N_JOINTS - MIN_USABLE_JOINTS:
             return None
         previous, self.last_offset = self.last_offset, event.offset
         steady = event.offset is not None and previous is not None and abs(event.offset - previous) <= STEADY_OFFSET

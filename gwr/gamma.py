@@ -18,7 +18,7 @@ class GammaGWR(GrowingNetwork):
     params : GWRParams, default=GWRParams(n_contexts=5)
     random_state : int or None, default=None
     successor : {"weight", "merge"}, default="weight"
-        Eq. (merge) as DESIGN.md resolution 7 reads it, ``"weight"``:
+        Eq. (merge) as docs/design.md resolution 7 reads it, ``"weight"``:
         ``v = argmin_j ‖w_u − c_{j,1}‖``. ``"merge"`` builds the merge vectors of ``u`` as the
         global context it would hand on, ``C_k(u) = β·c_{u,k} + (1−β)·c_{u,k−1}`` (resolution 3),
         and compares them with every node's contexts, weighted by α_k as in Eq. (distance); it

@@ -2,7 +2,7 @@
 
 Nodes live in fixed slots of ``(max_nodes, n_features)`` arrays so that a node's id (its slot) is
 stable for its whole life: stored trajectories keep pointing at the same nodes however the network
-grows or prunes elsewhere (DESIGN.md, resolution 6). Removed slots are reused by later insertions.
+grows or prunes elsewhere (docs/design.md, resolution 6). Removed slots are reused by later insertions.
 
 Inputs are poses of shape ``(n_frames, 25, 2)`` (or ``(n_frames, 25, 3)`` with confidences) in
 pixels; the network learns them normalised by the frame size, as the paper does ("key points are
@@ -238,7 +238,7 @@ class GrowingNetwork:
         return r
 
     def _update(self, target: np.ndarray, b: int, neighbours: np.ndarray) -> None:
-        """Eq. (update_node) with the sign of DESIGN.md resolution 1: ``Δw = ε·h·(x − w)``.
+        """Eq. (update_node) with the sign of docs/design.md resolution 1: ``Δw = ε·h·(x − w)``.
 
         Weight and contexts of the BMU and its neighbours move together (one block per node);
         frozen nodes do not move.

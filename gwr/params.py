@@ -15,7 +15,7 @@ FRAME_HEIGHT = 320
 class GWRParams:
     """One set of hyper-parameters shared by Gamma-, Episodic- and Subnode-GWR.
 
-    Defaults are the paper's parameter table, with the resolutions of DESIGN.md:
+    Defaults are the paper's parameter table, with the resolutions of docs/design.md:
     ``epsilon_n`` is the table's ε_i (neighbours); ``max_nodes`` is μ_size; ``alpha0`` weights the
     pose term of Eq. (distance) and the remaining ``1 - alpha0`` is shared over the K contexts with
     weights ∝ e^{-k}; the two feedback thresholds are in pixels of the ``width`` × ``height`` frame.

@@ -59,7 +59,7 @@ class SubnodeSet:
     """One user's subnodes along one exercise trajectory (Eq. new_subnode).
 
     ``weights[j]`` is the subnode of trajectory step ``j``: ``w_{i,j,l} = w_{i,j} + (x − w_{i,j})``,
-    i.e. the user's own pose at that step (the algorithm's sign, DESIGN.md resolution 2);
+    i.e. the user's own pose at that step (the algorithm's sign, docs/design.md resolution 2);
     ``contexts[j]`` is copied from the parent node, since a subnode is always entered from it.
     """
 

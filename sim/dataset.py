@@ -1,6 +1,6 @@
 """The Virtual-Squat dataset: 10 avatars × 6 executions × 4 views, in memory or as OpenPose JSON.
 
-The paper's dataset was never published (DESIGN.md, ambiguity 9); this is its stand-in,
+The paper's dataset was never published (docs/design.md, ambiguity 9); this is its stand-in,
 rendered as the keypoints OpenPose would report: :mod:`sim.avatars` bodies, posed by
 :mod:`sim.motions`, placed by a :mod:`sim.camera` view and projected to 480×320 pixels, with
 optional OpenPose-like jitter.

@@ -178,7 +178,7 @@ def motion_prediction(obs: Source, progress: Progress | None = None) -> tuple[di
     chain = gamma_nodes(gamma, observed, longest)
     table1["looping"] = {"horizon": longest, **looping(chain, gamma.node_poses(chain), observed)}
     # The same protocol with the "merge" successor (gwr.gamma: merge vectors carry the direction
-    # of motion), reported beside the resolution of DESIGN.md, which stays the table's.
+    # of motion), reported beside the resolution of docs/design.md, which stays the table's.
     merge = GammaGWR(successor="merge").fit(train)
     merged = {h: per_joint(_prediction("merge", observed, merge.node_poses(gamma_nodes(merge, observed, h)),
                                        merge.params_, skip_first=True).errors)["average"] for h in p.horizons}
