@@ -4,7 +4,7 @@ Measures, on avatar 01's correct squat (100 BODY_25 frames) at the paper's param
 default epoch count:
 
 - training time of each variant (median of several fits), and in the same run the same
-  training done by a plain per-node Python loop (:mod:`naive_gwr`, the public toolboxes'
+  training done by a plain per-node Python loop (:mod:`tests.naive_gwr`, the public toolboxes'
   style), as a ratio; the loop's node count and trajectory are checked against the fast one;
 - per-frame scoring latency: ``joint_errors`` on one frame, p50/p99 over many calls, the
   first-frame ``select`` among the parent and several users' subnodes, and one batched call
@@ -32,14 +32,13 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-from naive_gwr import NaiveGWR  # noqa: E402
-
 from gwr.episodic import EpisodicGWR  # noqa: E402
 from gwr.feedback import joint_errors, sequence_roll  # noqa: E402
 from gwr.gamma import GammaGWR  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
 from gwr.subnode import SubnodeGWR  # noqa: E402
 from sim.dataset import generate  # noqa: E402
+from tests.naive_gwr import NaiveGWR  # noqa: E402 (the tests' per-node reference, timed here too)
 
 TARGET_TRAIN_S = 0.2
 TARGET_SPEEDUP = 10.0

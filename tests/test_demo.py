@@ -38,8 +38,9 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             await asyncio.sleep(0.02)
         url = session.record.tablet[0]
         seen["page"] = await asyncio.to_thread(fetch, url)
-        await asyncio.sleep(0.5)
-        seen["status"] = await asyncio.to_thread(fetch, url + "status")
+        while json.loads((status := await asyncio.to_thread(fetch, url + "status"))[2])["frames"] == 0:
+            await asyncio.sleep(0.02)  # until the live view has drawn its first frame
+        seen["status"] = status
         seen["stream"] = await asyncio.to_thread(fetch, url + "stream.mjpg", 2048)
 
     started = time.monotonic()

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.naive_gwr import NaiveGWR
+from tests.naive_gwr import NaiveGWR
 from gwr.body25 import N_JOINTS
 from gwr.episodic import EpisodicGWR
 from gwr.gamma import GammaGWR
@@ -322,7 +322,7 @@ def test_a_deep_copied_network_learns_exactly_like_the_original(squat: np.ndarra
 @pytest.mark.parametrize("n_contexts", [1, 3])
 def test_an_independent_per_node_loop_of_algorithm_1_learns_the_same_network(squat: np.ndarray,
                                                                             n_contexts: int) -> None:
-    # bench/naive_gwr.py is written node by node from the paper, like the public toolboxes.
+    # tests/naive_gwr.py is written node by node from the paper, like the public toolboxes.
     params = GWRParams(n_contexts=n_contexts, n_epochs=4)
     naive = NaiveGWR(params).fit(squat)
     fast = GrowingNetwork(params).fit(squat)

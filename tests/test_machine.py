@@ -42,6 +42,16 @@ class FakeSession:
         return self.count >= self.reps
 
 
+async def until(predicate, timeout: float = 5.0) -> bool:
+    """Whether ``predicate()`` comes true within ``timeout`` s (looked at as the loop turns)."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not predicate():
+        if asyncio.get_running_loop().time() > deadline:
+            return False
+        await asyncio.sleep(0.005)
+    return True
+
+
 def run(coro):
     return asyncio.run(coro)
 
@@ -197,8 +207,7 @@ def test_timeout_fires_the_states_own_trigger(tmp_path):
         await coach.fire("person_seen")
         await coach.fire("rep_done")
         assert coach.state == "session_exercise_feedback"
-        await asyncio.sleep(0.1)
-        assert coach.state == "session_exercise_rep"  # feedback_done came from the timer
+        assert await until(lambda: coach.state == "session_exercise_rep")  # feedback_done came from the timer
         await coach.close()
     run(main())
 
@@ -212,9 +221,9 @@ def test_leaving_a_state_cancels_its_timeout(tmp_path):
         timer = coach.timer()
         assert timer is not None and not timer.done()
         await coach.fire("person_seen")
-        await asyncio.sleep(0.15)
+        assert await until(timer.done)  # cancelled: it can no longer fire
+        await asyncio.sleep(0)
         assert coach.state == "session_positioning"
-        assert timer.done()
         await coach.close()
     run(main())
 

@@ -7,7 +7,7 @@ zenoh library in router mode (what ``zenohd -c deploy/router.json5`` runs), on 1
 """
 from __future__ import annotations
 
-import ast
+import io
 import ipaddress
 import json
 import re
@@ -15,9 +15,12 @@ import shutil
 import socket
 import subprocess
 import time
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -425,58 +428,101 @@ def test_a_profile_is_never_saved_under_a_user_id_that_is_a_path(tmp_path: Path,
 
 
 # ---- no code execution on loaded data ---------------------------------------------------------------
-PACKAGES = ("gwr", "adapters", "controller", "behaviours", "sim", "bench", "examples")
-UNSAFE_MODULES = frozenset({"pickle", "cPickle", "_pickle", "dill", "cloudpickle", "marshal", "shelve", "joblib"})
-UNSAFE_BUILTINS = frozenset({"eval", "exec", "__import__"})
-UNSAFE_YAML = frozenset({"load", "load_all", "full_load", "full_load_all", "unsafe_load", "unsafe_load_all"})
+# Every file the project loads, made so that loading it unsafely (unpickling, a YAML loader that
+# builds objects) would create a marker file: each is refused in one line, and nothing ran.
 
 
-def unsafe_uses(source: str) -> list[str]:
-    """Where ``source`` could execute loaded data: pickle-like modules, eval/exec, yaml loaders
-    other than safe_load / SafeLoader subclasses, np.load without allow_pickle=False."""
-    found = []
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import | ast.ImportFrom):
-            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
-            found += [f"line {node.lineno}: import {n}" for n in names if n.split(".")[0] in UNSAFE_MODULES]
-        if not isinstance(node, ast.Call):
-            continue
-        func = node.func
-        name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else ""
-        owner = func.value.id if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) else ""
-        keywords = {k.arg: k.value for k in node.keywords}
-        if isinstance(func, ast.Name) and name in UNSAFE_BUILTINS:
-            found.append(f"line {node.lineno}: {name}()")
-        elif owner == "yaml" and name in UNSAFE_YAML:
-            found.append(f"line {node.lineno}: yaml.{name}()")
-        elif owner in ("np", "numpy") and name == "load":
-            flag = keywords.get("allow_pickle")
-            if not (isinstance(flag, ast.Constant) and flag.value is False):
-                found.append(f"line {node.lineno}: np.load() without allow_pickle=False")
-        elif owner == "torch" and name == "load":
-            flag = keywords.get("weights_only")
-            if not (isinstance(flag, ast.Constant) and flag.value is True):
-                found.append(f"line {node.lineno}: torch.load() without weights_only=True")
-    return found
+class _Touch:
+    """Unpickled, it creates ``marker`` (what a malicious file would do instead)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return (Path.touch, (self.marker,))
 
 
-@pytest.mark.parametrize("source", [
-    "import pickle", "from pickle import loads", "import marshal as m", "eval(text)", "exec(code)",
-    "yaml.load(text, Loader=yaml.Loader)", "yaml.unsafe_load(text)", "np.load(path)",
-    "numpy.load(path, allow_pickle=True)", "torch.load(path)",
-])
-def test_the_source_scan_catches_each_unsafe_use(source: str) -> None:
-    assert unsafe_uses(source)
+def _with_pickled_member(path: Path, member: str, marker: Path) -> None:
+    """Replace (or add) the ``.npy`` member ``member`` of an npz by an object array that runs code
+    when unpickled."""
+    buf = io.BytesIO()
+    np.save(buf, np.array([_Touch(marker)], dtype=object), allow_pickle=True)
+    kept = {}
+    with zipfile.ZipFile(path) as zf:
+        kept = {name: zf.read(name) for name in zf.namelist() if name != member}
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, data in kept.items():
+            zf.writestr(name, data)
+        zf.writestr(member, buf.getvalue())
 
 
-def test_the_source_scan_passes_the_safe_forms() -> None:
-    assert unsafe_uses("yaml.safe_load(t)\nnp.load(p, allow_pickle=False)\nliteral_eval(t)\n"
-                       "torch.load(p, weights_only=True)\nmodel.eval()") == []
+def test_the_marker_pickle_would_run_code_if_unpickled(tmp_path: Path) -> None:
+    marker = tmp_path / "ran"
+    pickle_bytes = io.BytesIO()
+    np.save(pickle_bytes, np.array([_Touch(marker)], dtype=object), allow_pickle=True)
+    pickle_bytes.seek(0)
+    np.load(pickle_bytes, allow_pickle=True)  # the unsafe way, once, to show what is at stake
+    assert marker.exists()
 
 
-def test_no_module_unpickles_or_evaluates_loaded_data() -> None:
-    problems = [f"{path.relative_to(ROOT)}: {use}"
-                for package in PACKAGES if (ROOT / package).is_dir()
-                for path in sorted((ROOT / package).rglob("*.py"))
-                for use in unsafe_uses(path.read_text(encoding="utf-8"))]
-    assert problems == []
+def _model_file(tmp_path: Path, tiny_model: SubnodeGWR) -> Path:
+    from gwr.store import save_model
+    return save_model(tiny_model, tmp_path / "model.npz")
+
+
+@pytest.mark.parametrize("member", ["weights.npy", "extra.npy"])
+def test_a_model_file_that_would_run_code_is_refused_and_nothing_runs(tmp_path: Path, tiny_model: SubnodeGWR,
+                                                                       member: str) -> None:
+    from gwr.store import StoreError, load_model
+    path, marker = _model_file(tmp_path, tiny_model), tmp_path / "ran"
+    _with_pickled_member(path, member, marker)
+    with pytest.raises(StoreError, match=str(path)):
+        load_model(path)
+    assert not marker.exists()
+
+
+def test_a_profile_that_would_run_code_is_refused_and_nothing_runs(tmp_path: Path, tiny_model: SubnodeGWR) -> None:
+    from gwr.store import StoreError, load_profile, profile_subnodes
+    model = SubnodeGWR(random_state=0).fit(generate("01", "correct"))
+    model.learn_user("alice", generate("04", "correct"), force=True)
+    path = save_profile(tmp_path / "alice.npz", "alice", profile_subnodes(model, "alice"), [])
+    marker = tmp_path / "ran"
+    with zipfile.ZipFile(path) as zf:
+        first = next(n for n in zf.namelist() if n.endswith(".npy") and n != "__meta__.npy")
+    _with_pickled_member(path, first, marker)
+    with pytest.raises(StoreError, match=str(path)):
+        load_profile(path)
+    assert not marker.exists()
+
+
+def test_a_model_given_to_a_command_that_would_run_code_is_one_line_and_exit_2(
+        tmp_path: Path, tiny_model: SubnodeGWR, capsys: pytest.CaptureFixture[str]) -> None:
+    from controller.cli import main
+    path, marker = _model_file(tmp_path, tiny_model), tmp_path / "ran"
+    _with_pickled_member(path, "weights.npy", marker)
+    assert main(["model", "info", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and not marker.exists()
+
+
+_YAML_THAT_RUNS = "!!python/object/apply:pathlib.Path.touch [{marker}]\n"
+
+
+def test_a_behaviour_file_that_would_run_code_is_a_problem_and_nothing_runs(tmp_path: Path) -> None:
+    from behaviours.loader import check_behaviour
+    marker = tmp_path / "ran"
+    path = tmp_path / "evil.yaml"
+    path.write_text("name: evil\ninitial: " + _YAML_THAT_RUNS.format(marker=json.dumps(str(marker))))
+    behaviour, problems = check_behaviour(path)
+    assert behaviour is None and len(problems) == 1 and str(problems[0]).startswith(f"{path}:")
+    assert not marker.exists()
+
+
+def test_a_scenario_that_would_run_code_is_one_line_and_nothing_runs(tmp_path: Path) -> None:
+    from sim.scenario import load_scenario
+    marker = tmp_path / "ran"
+    path = tmp_path / "evil.yaml"
+    path.write_text("user: " + _YAML_THAT_RUNS.format(marker=json.dumps(str(marker))))
+    with pytest.raises(ValueError, match=str(path)) as info:
+        load_scenario(path)
+    assert "\n" not in str(info.value) and not marker.exists()

@@ -64,10 +64,18 @@ def behaviour(**coaching: Any):
     return dataclasses.replace(b, coaching=dataclasses.replace(b.coaching, **coaching))
 
 
-async def settle(session: CoachSession, rounds: int = 40) -> None:
-    """Let the pump, the speech tasks and the machine's queue run until nothing moves."""
-    for _ in range(rounds):
-        await asyncio.sleep(0.002)
+async def settle(session: CoachSession, timeout: float = 10.0) -> None:
+    """Until the session has nothing left to do: no trigger queued or being handled, no speech,
+    gesture or control under way (a state's timer may be running). A robot over qi answers from
+    another thread, so the loop also gets a moment for it between looks."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    while True:
+        for _ in range(5):
+            await asyncio.sleep(0)
+        if session.quiet():
+            return
+        assert asyncio.get_running_loop().time() < deadline, f"still busy in {session.machine.state}"
+        await asyncio.sleep(0.001)
 
 
 class Harness:

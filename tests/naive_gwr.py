@@ -1,4 +1,5 @@
-"""The baseline of ``bench_gwr.py``: Algorithm 1 written as a plain per-node Python loop.
+"""The tests' per-node reference, and the baseline of ``bench/bench_gwr.py``: Algorithm 1 written
+as a plain per-node Python loop.
 
 This is the style of the public GWR toolboxes (one ``compute_distance`` call per node in a
 ``for`` loop, nodes as Python lists of arrays, neighbours looked up and updated one by one, a
@@ -6,7 +7,7 @@ scan over all nodes for isolated ones after every step). It implements the *same
 as :class:`gwr.network.GrowingNetwork` — the same initialisation, global context, Eq.
 (distance), insertion and update rules, ageing of the BMU's edges only, pruning, stable node
 ids and the last-epoch trajectory — so that timing the two compares implementations, not
-algorithms. Only the benchmark uses it.
+algorithms, and so that the tests can check the vectorised network against it node by node.
 """
 from __future__ import annotations
 
