@@ -19,7 +19,6 @@ from __future__ import annotations
 import logging
 import math
 import re
-from collections import deque
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from typing import Any
 import yaml
 
 from adapters.gestures import joint_problem, track_problems
+from behaviours.yaml_lines import LineLoader, LineMap, line_of
 from behaviours.schema import (
     HISTORY,
     PLACEHOLDERS,
@@ -43,6 +43,7 @@ from behaviours.schema import (
     TransitionSpec,
     coaching_problem,
     placeholders_of,
+    reachable_states,
 )
 
 logger = logging.getLogger(__name__)
@@ -60,77 +61,7 @@ def default_behaviour_path() -> Path:
     return Path(str(resources.files("behaviours") / "squat_coach.yaml"))
 
 
-# --- YAML with line numbers ----------------------------------------------------------------
-
-class _Map(dict):
-    """A mapping that remembers its own line and the line of each key."""
-
-    line = 0
-    key_lines: dict[Any, int]
-
-
-class _Seq(list):
-    """A sequence that remembers its own line and each item's line."""
-
-    line = 0
-    item_lines: list[int]
-
-
-class _LineLoader(yaml.SafeLoader):
-    """SafeLoader keeping 1-based line numbers and reporting duplicate keys instead of hiding them."""
-
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self.duplicates: list[tuple[int, str]] = []
-
-
-def _construct_map(loader: _LineLoader, node: yaml.MappingNode) -> _Map:
-    loader.flatten_mapping(node)
-    result = _Map()
-    result.line, result.key_lines = node.start_mark.line + 1, {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        line = key_node.start_mark.line + 1
-        if isinstance(key, bool):
-            word = str(key).lower()
-            loader.duplicates.append((line, f"key '{key_node.value}' is the boolean {word}, not a name: a YAML 1.1 "
-                                            f"tool (PyYAML, many editors) reads an unquoted on:, off:, yes: or no: "
-                                            f"as a boolean and writes it back as {word}:; quote the name, "
-                                            f"e.g. \"on\":"))
-            continue
-        if key in result:
-            loader.duplicates.append((line, f"duplicate key '{key}' (first at line {result.key_lines[key]})"))
-            continue
-        result[key] = loader.construct_object(value_node, deep=True)
-        result.key_lines[key] = line
-    return result
-
-
-def _construct_seq(loader: _LineLoader, node: yaml.SequenceNode) -> _Seq:
-    result = _Seq(loader.construct_object(child, deep=True) for child in node.value)
-    result.line, result.item_lines = node.start_mark.line + 1, [c.start_mark.line + 1 for c in node.value]
-    return result
-
-
-_BOOL_TAG = "tag:yaml.org,2002:bool"
-# YAML 1.2 booleans: only true/false, so the key "on:" and a language "no" stay text.
-_LineLoader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != _BOOL_TAG]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
-_LineLoader.add_implicit_resolver(_BOOL_TAG, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
-_LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_map)
-_LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_SEQUENCE_TAG, _construct_seq)
-
-
 # --- the checker ---------------------------------------------------------------------------
-
-def _line_of(container: Any, key: Any, default: int) -> int:
-    if isinstance(container, _Map):
-        return container.key_lines.get(key, container.line)
-    if isinstance(container, _Seq) and isinstance(key, int) and key < len(container.item_lines):
-        return container.item_lines[key]
-    return default
-
 
 def _names(values: Any) -> str:
     return ", ".join(str(v) for v in values) or "none"
@@ -146,35 +77,35 @@ class _Checker:
     def report(self, line: int, message: str) -> None:
         self.problems.append(Problem(self.file, line, message.replace("\r", "\\r").replace("\n", "\\n")))
 
-    def mapping(self, value: Any, what: str, line: int) -> _Map:
-        if isinstance(value, _Map):
+    def mapping(self, value: Any, what: str, line: int) -> LineMap:
+        if isinstance(value, LineMap):
             return value
         if value is not None:
             kind = "a list" if isinstance(value, list) else repr(value)
             self.report(line, f"{what} must be a mapping, got {kind}")
-        empty = _Map()
+        empty = LineMap()
         empty.line, empty.key_lines = line, {}
         return empty
 
-    def fields(self, node: _Map, allowed: tuple[str, ...], what: str) -> None:
+    def fields(self, node: LineMap, allowed: tuple[str, ...], what: str) -> None:
         for key in node:
             if key not in allowed:
-                self.report(_line_of(node, key, node.line),
+                self.report(line_of(node, key, node.line),
                             f"unknown field '{key}' in {what} (fields: {_names(allowed)})")
 
-    def text(self, node: _Map, key: str, what: str, default: str | None = None) -> str | None:
+    def text(self, node: LineMap, key: str, what: str, default: str | None = None) -> str | None:
         value = node.get(key, default)
         if value is not None and not isinstance(value, str):
-            self.report(_line_of(node, key, node.line), f"{what} '{key}' must be text, got {value!r}")
+            self.report(line_of(node, key, node.line), f"{what} '{key}' must be text, got {value!r}")
             return default
         return value
 
-    def vocabulary(self, doc: _Map, key: str) -> dict[str, str]:
+    def vocabulary(self, doc: LineMap, key: str) -> dict[str, str]:
         """``triggers:`` / ``conditions:``: identifiers with a description each."""
-        node = self.mapping(doc.get(key), key, _line_of(doc, key, 1))
+        node = self.mapping(doc.get(key), key, line_of(doc, key, 1))
         found: dict[str, str] = {}
         for name, description in node.items():
-            line = _line_of(node, name, node.line)
+            line = line_of(node, name, node.line)
             if not isinstance(name, str) or not _IDENT.match(name):
                 self.report(line, f"{key[:-1]} name {name!r} must be a lower-case identifier")
             elif not isinstance(description, str) or not description.strip():
@@ -183,16 +114,16 @@ class _Checker:
                 found[name] = description
         return found
 
-    def languages(self, doc: _Map) -> tuple[str, ...]:
+    def languages(self, doc: LineMap) -> tuple[str, ...]:
         value = doc.get("languages")
-        line = _line_of(doc, "languages", doc.line)
+        line = line_of(doc, "languages", doc.line)
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             self.report(line, "languages must be a non-empty list such as [en, de]")
             return ()
         return tuple(value)
 
-    def coaching(self, doc: _Map, languages: tuple[str, ...]) -> Coaching:
-        node = self.mapping(doc.get("coaching"), "coaching", _line_of(doc, "coaching", doc.line))
+    def coaching(self, doc: LineMap, languages: tuple[str, ...]) -> Coaching:
+        node = self.mapping(doc.get("coaching"), "coaching", line_of(doc, "coaching", doc.line))
         self.fields(node, tuple(COACHING_TYPES), "coaching")
         values: dict[str, Any] = {}
         for key in COACHING_TYPES:
@@ -201,21 +132,21 @@ class _Checker:
                 if problem is None:
                     values[key] = value
                 else:
-                    self.report(_line_of(node, key, node.line), f"coaching '{key}' {problem}")
+                    self.report(line_of(node, key, node.line), f"coaching '{key}' {problem}")
         return Coaching(**values)
 
-    def phrases(self, doc: _Map, languages: tuple[str, ...]) -> dict[str, Phrase]:
-        node = self.mapping(doc.get("phrases"), "phrases", _line_of(doc, "phrases", doc.line))
+    def phrases(self, doc: LineMap, languages: tuple[str, ...]) -> dict[str, Phrase]:
+        node = self.mapping(doc.get("phrases"), "phrases", line_of(doc, "phrases", doc.line))
         found: dict[str, Phrase] = {}
         for key, per_language in node.items():
-            line = _line_of(node, key, node.line)
+            line = line_of(node, key, node.line)
             per_language = self.mapping(per_language, f"phrase '{key}'", line)
             texts: dict[str, tuple[str, ...]] = {}
             for language in languages:
                 if language not in per_language:
                     self.report(line, f"phrase '{key}' has no '{language}' phrasing (languages: {_names(languages)})")
             for language, options in per_language.items():
-                lang_line = _line_of(per_language, language, line)
+                lang_line = line_of(per_language, language, line)
                 if language not in languages:
                     self.report(lang_line, f"phrase '{key}' uses undeclared language '{language}' "
                                            f"(languages: {_names(languages)})")
@@ -225,7 +156,7 @@ class _Checker:
                     self.report(lang_line, f"phrase '{key}' [{language}] must be a non-empty list of texts")
                     continue
                 for index, option in enumerate(options):
-                    self.placeholders(key, language, option, _line_of(options, index, lang_line))
+                    self.placeholders(key, language, option, line_of(options, index, lang_line))
                 texts[language] = tuple(options)
             found[key] = Phrase(key, texts, line)
         return found
@@ -241,19 +172,19 @@ class _Checker:
                 self.report(line, f"phrase '{key}' [{language}] uses unknown placeholder '{{{name}}}' "
                                   f"(placeholders: {_names(PLACEHOLDERS)})")
 
-    def gestures(self, doc: _Map) -> dict[str, Gesture]:
-        node = self.mapping(doc.get("gestures"), "gestures", _line_of(doc, "gestures", doc.line))
+    def gestures(self, doc: LineMap) -> dict[str, Gesture]:
+        node = self.mapping(doc.get("gestures"), "gestures", line_of(doc, "gestures", doc.line))
         found: dict[str, Gesture] = {}
         for name, body in node.items():
-            line = _line_of(node, name, node.line)
+            line = line_of(node, name, node.line)
             body = self.mapping(body, f"gesture '{name}'", line)
             self.fields(body, ("description", "joints"), f"gesture '{name}'")
-            joints = self.mapping(body.get("joints"), f"gesture '{name}' joints", _line_of(body, "joints", line))
+            joints = self.mapping(body.get("joints"), f"gesture '{name}' joints", line_of(body, "joints", line))
             if not joints:
                 self.report(line, f"gesture '{name}' moves no joints")
             names, angles, times, ok = [], [], [], True
             for joint, keys in joints.items():
-                track = self.track(name, joint, keys, _line_of(joints, joint, line))
+                track = self.track(name, joint, keys, line_of(joints, joint, line))
                 if track is None:
                     ok = False
                     continue
@@ -282,18 +213,18 @@ class _Checker:
             self.report(line, f"{where} {problem}")
         return None if problems else (tuple(map(float, angles)), tuple(map(float, times)))
 
-    def states(self, doc: _Map) -> dict[str, tuple[_Map, int, str | None]]:
+    def states(self, doc: LineMap) -> dict[str, tuple[LineMap, int, str | None]]:
         """First pass: the tree of names (body, line, parent); transitions come once all names are known."""
-        raw: dict[str, tuple[_Map, int, str | None]] = {}
-        node = self.mapping(doc.get("states"), "states", _line_of(doc, "states", doc.line))
+        raw: dict[str, tuple[LineMap, int, str | None]] = {}
+        node = self.mapping(doc.get("states"), "states", line_of(doc, "states", doc.line))
         if not node:
-            self.report(_line_of(doc, "states", doc.line), "states: at least one state is needed")
+            self.report(line_of(doc, "states", doc.line), "states: at least one state is needed")
         self._collect(node, None, raw)
         return raw
 
-    def _collect(self, node: _Map, parent: str | None, raw: dict[str, tuple[_Map, int, str | None]]) -> None:
+    def _collect(self, node: LineMap, parent: str | None, raw: dict[str, tuple[LineMap, int, str | None]]) -> None:
         for local, body in node.items():
-            line = _line_of(node, local, node.line)
+            line = line_of(node, local, node.line)
             if not isinstance(local, str) or not _NAME.match(local) or local == HISTORY:
                 self.report(line, f"state name {local!r} must be lower-case letters and digits, no "
                                   f"'{SEPARATOR}' (it joins nested names) and not '{HISTORY}'")
@@ -308,7 +239,7 @@ class _Checker:
 
     # --- second pass: each state's interface, resolved against every name ----------------
 
-    def state_specs(self, raw: dict[str, tuple[_Map, int, str | None]], vocab: dict[str, Any]) -> dict[str, StateSpec]:
+    def state_specs(self, raw: dict[str, tuple[LineMap, int, str | None]], vocab: dict[str, Any]) -> dict[str, StateSpec]:
         specs: dict[str, StateSpec] = {}
         for name, (body, line, parent) in raw.items():
             children = tuple(n for n, (_, _, p) in raw.items() if p == name)
@@ -327,39 +258,39 @@ class _Checker:
                 rep_feedback=self.flag(body, "rep_feedback", name))
         return specs
 
-    def initial_child(self, name: str, body: _Map, line: int, children: tuple[str, ...]) -> str | None:
+    def initial_child(self, name: str, body: LineMap, line: int, children: tuple[str, ...]) -> str | None:
         initial = self.text(body, "initial", f"state '{name}'")
         if not children:
             if initial is not None:
-                self.report(_line_of(body, "initial", line), f"state '{name}' has an initial state but no children")
+                self.report(line_of(body, "initial", line), f"state '{name}' has an initial state but no children")
             return None
         full = None if initial is None else name + SEPARATOR + initial
         if full not in children:
             locals_ = [c.rsplit(SEPARATOR, 1)[-1] for c in children]
-            self.report(_line_of(body, "initial", line), f"state '{name}' needs 'initial:' naming one of its "
+            self.report(line_of(body, "initial", line), f"state '{name}' needs 'initial:' naming one of its "
                                                          f"children ({_names(locals_)}), got {initial!r}")
             return None
         return full
 
-    def reference(self, body: _Map, key: str, name: str, known: Any, kind: str) -> str | None:
+    def reference(self, body: LineMap, key: str, name: str, known: Any, kind: str) -> str | None:
         value = self.text(body, key, f"state '{name}'")
         if value is not None and value not in known:
-            self.report(_line_of(body, key, body.line),
+            self.report(line_of(body, key, body.line),
                         f"state '{name}' uses unknown {kind} '{value}' ({kind}s: {_names(known)})")
             return None
         return value
 
-    def flag(self, body: _Map, key: str, name: str) -> bool:
+    def flag(self, body: LineMap, key: str, name: str) -> bool:
         value = body.get(key, False)
         if not isinstance(value, bool):
-            self.report(_line_of(body, key, body.line), f"state '{name}' '{key}' must be true or false")
+            self.report(line_of(body, key, body.line), f"state '{name}' '{key}' must be true or false")
             return False
         return value
 
-    def timeout(self, name: str, body: _Map, triggers: dict[str, str]) -> Timeout | None:
+    def timeout(self, name: str, body: LineMap, triggers: dict[str, str]) -> Timeout | None:
         if "timeout" not in body:
             return None
-        line = _line_of(body, "timeout", body.line)
+        line = line_of(body, "timeout", body.line)
         node = self.mapping(body["timeout"], f"state '{name}' timeout", line)
         self.fields(node, ("seconds", "trigger"), f"state '{name}' timeout")
         seconds, trigger = node.get("seconds"), node.get("trigger", "timeout")
@@ -371,18 +302,18 @@ class _Checker:
             return None
         return Timeout(float(seconds), trigger)
 
-    def transitions(self, name: str, body: _Map, raw: dict[str, Any], vocab: dict[str, Any]) -> tuple[TransitionSpec, ...]:
-        on = self.mapping(body.get("on"), f"state '{name}' on", _line_of(body, "on", body.line))
+    def transitions(self, name: str, body: LineMap, raw: dict[str, Any], vocab: dict[str, Any]) -> tuple[TransitionSpec, ...]:
+        on = self.mapping(body.get("on"), f"state '{name}' on", line_of(body, "on", body.line))
         found: list[TransitionSpec] = []
         for trigger, choices in on.items():
-            line = _line_of(on, trigger, on.line)
+            line = line_of(on, trigger, on.line)
             if trigger not in vocab["triggers"]:
                 self.report(line, f"state '{name}' answers unknown trigger {trigger!r} "
                                   f"(triggers: {_names(vocab['triggers'])})")
                 continue
             choices = choices if isinstance(choices, list) else [choices]
             for index, choice in enumerate(choices):
-                spec = self.transition(name, trigger, choice, _line_of(choices, index, line), raw, vocab)
+                spec = self.transition(name, trigger, choice, line_of(choices, index, line), raw, vocab)
                 if spec is not None:
                     found.append(spec)
         return tuple(found)
@@ -392,7 +323,7 @@ class _Checker:
         what = f"transition '{trigger}' of state '{name}'"
         if isinstance(choice, str):
             choice = {"to": choice}
-        elif isinstance(choice, _Map):
+        elif isinstance(choice, LineMap):
             self.fields(choice, ("to", "if", "unless"), what)
         else:
             self.report(line, f"{what} must be a state name or {{to: STATE, if: CONDITION}}")
@@ -458,7 +389,7 @@ def check_behaviour(path: str | Path) -> tuple[Behaviour | None, list[Problem]]:
         return None, [Problem(file, 0, f"cannot read behaviour file: {exc}")]
     loader = None
     try:
-        loader = _LineLoader(text)  # its reader already refuses control characters
+        loader = LineLoader(text)  # its reader already refuses control characters
         doc = loader.get_single_data()
     except (yaml.YAMLError, RecursionError) as exc:  # RecursionError: nested thousands deep
         mark = getattr(exc, "problem_mark", None)
@@ -468,9 +399,9 @@ def check_behaviour(path: str | Path) -> tuple[Behaviour | None, list[Problem]]:
         if loader is not None:
             loader.dispose()
     checker = _Checker(file)
-    for line, message in loader.duplicates:
+    for line, message in loader.problems:
         checker.report(line, message)
-    if not isinstance(doc, _Map):
+    if not isinstance(doc, LineMap):
         checker.report(1, "a behaviour file must be a mapping with 'states', 'phrases', 'gestures', ...")
         return None, checker.problems
     checker.fields(doc, _TOP_FIELDS, "the behaviour")
@@ -484,7 +415,7 @@ def check_behaviour(path: str | Path) -> tuple[Behaviour | None, list[Problem]]:
     states = checker.state_specs(raw, vocab)
     initial = checker.text(doc, "initial", "behaviour")
     if initial not in states or states[initial].parent is not None:
-        checker.report(_line_of(doc, "initial", doc.line), f"initial {initial!r} must name a top-level state "
+        checker.report(line_of(doc, "initial", doc.line), f"initial {initial!r} must name a top-level state "
                                                           f"({_names(n for n, s in states.items() if s.parent is None)})")
     if checker.problems:  # reachability only means something once every name resolves
         return None, sorted(checker.problems, key=lambda p: p.line)
@@ -505,21 +436,3 @@ def load_behaviour(path: str | Path | None = None) -> Behaviour:
         raise BehaviourError(problems)
     logger.debug("loaded behaviour %s: %d states", behaviour.name, len(behaviour.states))
     return behaviour
-
-
-def reachable_states(behaviour: Behaviour) -> set[str]:
-    """States entered on some path from the initial state (ancestors of reached leaves included).
-
-    A ``history`` transition only returns to a state visited before, so it never adds one.
-    """
-    start = behaviour.settle(behaviour.initial)
-    seen, queue = {start}, deque([start])
-    while queue:
-        leaf = queue.popleft()
-        for owner in behaviour.ancestors(leaf):
-            for tr in behaviour.states[owner].transitions:
-                target = None if tr.dest == HISTORY else behaviour.settle(tr.dest)
-                if target is not None and target not in seen:
-                    seen.add(target)
-                    queue.append(target)
-    return {s for leaf in seen for s in behaviour.ancestors(leaf)}

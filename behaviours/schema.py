@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import string
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -27,7 +28,7 @@ from gwr.subnode import check_exercise
 
 __all__ = ["ARM_JOINT_LIMITS", "FRAGMENTS", "HISTORY", "NON_ARM_JOINTS", "PLACEHOLDERS", "PLURAL_FORMS", "SEPARATOR",
            "Behaviour", "BehaviourError", "COACHING_TYPES", "Coaching", "ISSUES", "Gesture", "Phrase", "Problem", "StateSpec", "Timeout",
-           "TransitionSpec", "coaching_problem", "issue_phrase", "placeholders_of"]
+           "TransitionSpec", "coaching_problem", "issue_phrase", "placeholders_of", "reachable_states"]
 
 logger = logging.getLogger(__name__)
 
@@ -269,3 +270,21 @@ class Behaviour:
                     if leaf != state and not leaf.startswith(inside):
                         found[leaf] = None
         return list(found)
+
+
+def reachable_states(behaviour: Behaviour) -> set[str]:
+    """States entered on some path from the initial state (ancestors of reached leaves included).
+
+    A ``history`` transition only returns to a state visited before, so it never adds one.
+    """
+    start = behaviour.settle(behaviour.initial)
+    seen, queue = {start}, deque([start])
+    while queue:
+        leaf = queue.popleft()
+        for owner in behaviour.ancestors(leaf):
+            for tr in behaviour.states[owner].transitions:
+                target = None if tr.dest == HISTORY else behaviour.settle(tr.dest)
+                if target is not None and target not in seen:
+                    seen.add(target)
+                    queue.append(target)
+    return {s for leaf in seen for s in behaviour.ancestors(leaf)}
