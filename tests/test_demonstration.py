@@ -4,16 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gwr.demonstration import (
-    DemonstrationParams,
-    analyse,
-    at_steps,
-    dtw_path,
-    excursion,
-    find_reps,
-    uniform,
-)
+from gwr.demonstration import DemonstrationParams, analyse, excursion, find_reps, uniform
 from gwr.enrolment import NoRepError
+from gwr.rep_spread import at_steps, dtw_path
 from sim.dataset import CONFIDENCE
 from sim.lifelike import Variant, perform
 from sim.video import walk_off
