@@ -34,23 +34,21 @@ class TriggerPump:
     def __init__(self, machine: Machine, errors: list[str]) -> None:
         self.machine, self.errors = machine, errors
         self.tasks: set[asyncio.Task[Any]] = set()
-        self._inbox: asyncio.Queue[Item] | None = None
+        self._inbox: asyncio.Queue[Item] = asyncio.Queue()
         self._task: asyncio.Task[Any] | None = None
         self._busy = False
 
     @property
     def open(self) -> bool:
-        return self._inbox is not None
+        """Pumping: started and not closed."""
+        return self._task is not None and not self._task.done()
 
     def start(self) -> None:
-        """Start pumping (on the running loop)."""
-        self._inbox = asyncio.Queue()
+        """Start pumping (on the running loop); what was queued before comes first."""
         self._task = self.spawn(self._pump(), "trigger pump")
 
     def put(self, item: Item) -> None:
         """Queue a trigger, or a callable deciding on the trigger when its turn comes (None: nothing)."""
-        if self._inbox is None:
-            raise RuntimeError("session is not open")
         self._inbox.put_nowait(item)
 
     def spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
@@ -60,7 +58,7 @@ class TriggerPump:
     def quiet(self) -> bool:
         """Nothing left to do now: no trigger queued or being handled, no task under way (a state's
         timer may still be running)."""
-        return ((self._inbox is None or self._inbox.empty()) and not self._busy
+        return (self._inbox.empty() and not self._busy
                 and all(t is self._task or t.done() for t in self.tasks))
 
     async def close(self, grace_s: float) -> None:
@@ -77,7 +75,6 @@ class TriggerPump:
         self.tasks.clear()
 
     async def _pump(self) -> None:
-        assert self._inbox is not None
         while True:
             item = await self._inbox.get()
             self._busy = True

@@ -45,7 +45,7 @@ from controller.machine import CoachMachine
 from controller.recorded import analyse_demonstration, learn_and_save, refusal, report
 from controller.robot_args import check_robot_args
 from controller.phrases import NAOQI_LANGUAGES, NO_ISSUE, move_phrase, plural_key
-from controller.tasks import spawn
+from controller.pump import TriggerPump
 from gwr.demonstration import Demonstration, DemonstrationParams
 from gwr.enrolment import NoRepError
 from gwr.live_demo import STEADY_FPS, LiveDemonstration
@@ -123,9 +123,8 @@ class RecordingSession:
         self._pending = 0  # reps found, not yet counted aloud
         self._entry = 0
         self._choices: dict[str, int] = {}
-        self._inbox: asyncio.Queue[str | Callable[[], str | None]] = asyncio.Queue()
+        self.pump = TriggerPump(self.machine, self.errors)
         self._finished = asyncio.Event()
-        self._tasks: set[asyncio.Task[Any]] = set()
         self._speech = asyncio.Lock()
         self._recording = asyncio.Lock()  # the demonstration is updated and read one at a time
         self._judging = False
@@ -163,7 +162,7 @@ class RecordingSession:
     # ------------------------------------------------------------------ running
     async def run(self, timeout: float) -> None:
         """Greet, record, judge, say goodbye; return once back in ``idle`` (or after ``timeout`` s)."""
-        pump = self._spawn(self._pump(), "trigger pump")
+        self.pump.start()
         self.robot.on_touch(self._on_touch)
         if self.tablet_url is not None:
             self._spawn(self.robot.show_tablet(self.tablet_url), "tablet")
@@ -174,13 +173,7 @@ class RecordingSession:
             await self.give_up(f"the recording did not end within {timeout:g} s (state {self.machine.state})")
         finally:
             await self.machine.close()
-            pump.cancel()
-            under_way = [t for t in self._tasks if not t.done() and t is not pump]
-            if under_way:
-                await asyncio.wait(under_way, timeout=CLOSE_GRACE_S)
-            for task in list(self._tasks):
-                task.cancel()
-            await asyncio.gather(*self._tasks, return_exceptions=True)
+            await self.pump.close(CLOSE_GRACE_S)
             if self.tablet_url is not None:
                 await self.robot.hide_tablet()
 
@@ -193,22 +186,10 @@ class RecordingSession:
         self._finished.set()
 
     def enqueue(self, item: str | Callable[[], str | None]) -> None:
-        self._inbox.put_nowait(item)
-
-    async def _pump(self) -> None:
-        while True:
-            item = await self._inbox.get()
-            trigger = item() if callable(item) else item
-            if trigger is None or trigger not in self.machine.answers():
-                continue
-            try:
-                await self.machine.fire(trigger)
-            except Exception as exc:  # a failing callback must not stop the recording's event handling
-                logger.exception("trigger %s failed in %s", trigger, self.machine.state)
-                self.errors.append(f"{trigger} in {self.machine.state}: {exc}")
+        self.pump.put(item)
 
     def _spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
-        return spawn(coro, what, self._tasks, self.errors)
+        return self.pump.spawn(coro, what)
 
     def _on_touch(self, sensor: str) -> None:
         logger.info("head touched (%s): ending the recording", sensor)

@@ -223,6 +223,8 @@ class CoachSession:
 
     def enqueue(self, item: str | Callable[[], str | None]) -> None:
         """Queue a trigger, or a callable deciding on the trigger when its turn comes (None: nothing)."""
+        if not self.pump.open:
+            raise RuntimeError("session is not open")
         self.pump.put(item)
 
     def quiet(self) -> bool:
