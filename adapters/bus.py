@@ -41,7 +41,7 @@ Handler = Callable[[str, Payload], Payload]
 LivelinessCallback = Callable[[str, bool], None]
 # Primitive signatures a backend implements.
 RawSample = Callable[[str, bytes], None]
-Respond = Callable[[bytes], None]
+Respond = Callable[["bytes | None"], None]  # None: finish the query without a reply
 RawQuery = Callable[[str, "bytes | None", Respond], None]
 RawReply = Callable[["bytes | None", "str | None"], None]
 Undeclare = Callable[[], None]
@@ -57,9 +57,22 @@ class BusClosed(RuntimeError):
 
 
 def encode(payload: Payload) -> bytes:
-    """Strict JSON (no NaN), UTF-8, compact; a payload that is not JSON-ready raises ValueError."""
+    """Strict JSON (no NaN), UTF-8, compact; a payload that is not JSON-ready raises ValueError.
+
+    orjson when it can say for sure: it writes NaN as ``null`` rather than refusing it, so a
+    payload whose orjson text holds a ``null`` (a None, or a NaN) is written again by the
+    standard library, which refuses NaN; so is anything orjson does not take (a non-string key,
+    an integer beyond 64 bits, a float subclass).
+    """
     if not isinstance(payload, dict):
         raise ValueError(f"payload must be a dict, got {type(payload).__name__}")
+    if _dumps is not None:
+        try:
+            data = _dumps(payload)
+        except TypeError:
+            data = None
+        if data is not None and b"null" not in data:
+            return data
     try:
         text = json.dumps(payload, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
     except (TypeError, ValueError) as exc:
@@ -74,12 +87,16 @@ def _reject_constant(name: str) -> Any:
 try:
     import orjson
 
+    _dumps: Callable[[Any], bytes] | None = orjson.dumps
+
     def _loads(data: bytes) -> Any:
         try:
             return orjson.loads(data)
         except orjson.JSONDecodeError as exc:  # a ValueError; keep the message to one line
             raise ValueError(str(exc).splitlines()[0]) from None
 except ImportError:  # pragma: no cover - orjson is a dependency; the standard library still works
+    _dumps = None
+
     def _loads(data: bytes) -> Any:
         return json.loads(data, parse_constant=_reject_constant)
 
@@ -209,6 +226,7 @@ class Bus(ABC):
         self.dropped = 0
         self._lock = threading.Lock()
         self._declared: dict[Subscription, None] = {}  # insertion-ordered set
+        self._keys_checked: set[str] = set()
         self._closed = False
 
     # ---- byte-level primitives a backend supplies -------------------------------------------
@@ -248,7 +266,10 @@ class Bus(ABC):
     def publish(self, key: str, payload: Payload) -> None:
         """Put ``payload`` as JSON on ``key`` (a concrete key, e.g. ``messages.key(robot, "pose")``)."""
         self._check_open()
-        self._put(check_concrete(key), encode(payload))
+        if key not in self._keys_checked:  # checked once per key: a fleet publishes thousands a second
+            check_concrete(key)
+            self._keys_checked.add(key)
+        self._put(key, encode(payload))
 
     def subscribe(self, key_expr: str, callback: Callback, *, direct: bool = False) -> Subscription:
         """``callback(key, payload)`` for each JSON object put on a key matching ``key_expr``."""
@@ -270,12 +291,14 @@ class Bus(ABC):
         sub = self._new(f"batch subscriber {key_expr}")
         return self._subscribe_decoded(sub, key_expr, deliver, direct)
 
-    def declare_queryable(self, key_expr: str, handler: Handler) -> Subscription:
+    def declare_queryable(self, key_expr: str, handler: Handler, *, may_decline: bool = False) -> Subscription:
         """Serve queries on ``key_expr`` with ``handler(key, request) -> reply``.
 
         A request that is not a JSON object, a handler that raises, or a reply that is not a
         JSON-ready dict gets ``{"ok": false, "error": "..."}``; the queryable keeps serving.
-        An absent request payload is read as ``{}``.
+        An absent request payload is read as ``{}``. With ``may_decline``, a handler returning
+        None sends no reply at all (the query is for another queryable on the same keys: one
+        replica of several answers for a robot).
         """
         sub = self._new(f"queryable {key_expr}")
 
@@ -291,7 +314,7 @@ class Bus(ABC):
                 if sub.closed:
                     respond(encode({"ok": False, "error": "queryable closed"}))
                     return
-                respond(self._serve(handler, key, request))
+                respond(self._serve(handler, key, request, may_decline))
 
             if self._loop is None:
                 serve()
@@ -416,9 +439,11 @@ class Bus(ABC):
                 self._count_drop(key, exc)
         return on_reply
 
-    def _serve(self, handler: Handler, key: str, request: Payload) -> bytes:
+    def _serve(self, handler: Handler, key: str, request: Payload, may_decline: bool = False) -> bytes | None:
         try:
             reply = handler(key, request)
+            if reply is None and may_decline:
+                return None
             return encode(reply)
         except ValueError as exc:  # a MessageError from the handler, or a reply that is not JSON
             logger.warning("bus: request on %s refused: %s", key, exc)
@@ -484,6 +509,10 @@ class ZenohBus(Bus):
         """Where this session listens (actual ports); needs the admin space, as in default_config."""
         return bound_locators(self._session)
 
+    def routers(self) -> int:
+        """How many zenoh routers this session is connected to now (a client's link to the network)."""
+        return len(list(self._session.info.routers_zid()))
+
     def _put(self, key: str, data: bytes) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
@@ -511,9 +540,10 @@ class ZenohBus(Bus):
         def on_zenoh_query(query: zenoh.Query) -> None:
             key = reply_key(key_expr, str(query.key_expr))
 
-            def respond(body: bytes) -> None:
+            def respond(body: bytes | None) -> None:
                 try:
-                    query.reply(key, body, encoding=JSON_ENCODING)
+                    if body is not None:
+                        query.reply(key, body, encoding=JSON_ENCODING)
                 except zenoh.ZError as exc:  # the querier gave up, or the session closed
                     logger.debug("bus: reply on %s not sent: %s", key, exc)
                 finally:

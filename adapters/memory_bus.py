@@ -148,7 +148,7 @@ class InMemoryBus(Bus):
         def responder() -> Respond:
             answered = threading.Event()
 
-            def respond(body: bytes) -> None:
+            def respond(body: bytes | None) -> None:
                 if answered.is_set():
                     return
                 answered.set()
@@ -157,7 +157,8 @@ class InMemoryBus(Bus):
                         return
                     state["pending"] -= 1
                     last = state["pending"] == 0
-                    on_reply(body, None)
+                    if body is not None:  # None: declined, no reply
+                        on_reply(body, None)
                 if last:
                     finish()
             return respond

@@ -11,8 +11,12 @@ session putting JSON poses and subscribing to the feedback.
 - scoring: the batched ``joint_errors`` alone, numpy (and torch when installed: its time over
   numpy's and its largest difference from it, which must stay under 1e-6 px), per batch size.
 
-Targets (the issue): p50 under 1 ms and p99 under 3 ms; 100 robots × 30 fps with no pose dropped
-or reordered. Writes ``bench/results/service.json`` and prints a summary.
+- the floor: bench/echo.py, a bare zenoh session putting each pose's bytes back, measured in the
+  same run at the same pacing (30 fps, one pose at a time) and payload, in alternating rounds;
+- profile: where the service's CPU time goes per pose (stages of one batch, in this process).
+
+Targets (issue 14): p50 at most 1.3 times the echo's and p99 under 3 ms; 300 robots × 30 fps
+(9,000 poses/s) with no pose dropped or reordered. Writes ``bench/results/service.json``.
 """
 from __future__ import annotations
 
@@ -56,12 +60,14 @@ def pose_bytes(seq: int, kp: np.ndarray) -> bytes:
 
 
 class Service:
-    """``coach serve`` in a subprocess, and a plain session connected to it."""
+    """``coach serve`` (or, ``echo=True``, bench/echo.py) in a subprocess, and a plain session connected to it."""
 
-    def __init__(self, model: Path, robots: list[str]) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "controller.cli", "serve", "--model", str(model), "--robots", ",".join(robots)],
-            stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    def __init__(self, model: Path | None, robots: list[str], *, echo: bool = False) -> None:
+        command = ([sys.executable, str(HERE / "echo.py"), "--robots", ",".join(robots)] if echo else
+                   [sys.executable, "-m", "controller.cli", "serve", "--model", str(model), "--robots", ",".join(robots)])
+        self.echo = echo
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
         line = self.proc.stdout.readline()
         match = re.search(r"on (tcp/127\.0\.0\.1:\d+)", line)
         if match is None:
@@ -73,19 +79,41 @@ class Service:
         config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
         config.insert_json5("connect/endpoints", json.dumps([match.group(1)]))
         self.session = zenoh.open(config)
-        self._wait_tokens(robots)
+        if not echo:
+            self._wait_tokens(robots)
+        else:
+            time.sleep(0.5)  # the routes (the echo has no token to wait for)
+
+    def cpu_s(self) -> float:
+        """CPU seconds the subprocess has used (user + system), from /proc."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def _wait_tokens(self, robots: list[str]) -> None:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            alive = {str(r.ok.key_expr) for r in self.session.liveliness().get("coach/*/service", timeout=2.0)
-                     if r.ok is not None}
-            if all(f"coach/{r}/service" in alive for r in robots):
-                return
-            time.sleep(0.1)
+        # a liveliness subscriber with history (a liveliness get with hundreds of replies was seen
+        # never to return here)
+        alive: set[str] = set()
+        lock = threading.Lock()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            with lock:
+                (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(str(sample.key_expr))
+
+        sub = self.session.liveliness().declare_subscriber("coach/*/service", on_token, history=True)
+        try:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:
+                with lock:
+                    if all(f"coach/{r}/service" in alive for r in robots):
+                        return
+                time.sleep(0.1)
+        finally:
+            sub.undeclare()
         raise RuntimeError("service tokens did not appear")
 
     def start(self, robot: str) -> None:
+        if self.echo:
+            return
         replies = list(self.session.get(f"coach/{robot}/control", payload=b'{"cmd": "start"}', timeout=5.0))
         if not replies or replies[0].ok is None or not json.loads(replies[0].ok.payload.to_bytes())["ok"]:
             raise RuntimeError(f"start on {robot} failed")
@@ -101,8 +129,8 @@ class Service:
             self.proc.stdout.close()
 
 
-def bench_latency(service: Service, n: int) -> dict[str, Any]:
-    service.start("lat")
+def paced_round_trips(service: Service, robot: str, n: int, fps: float, seq0: int) -> list[float]:
+    """``n`` poses at ``fps``, one at a time: the time from each put to its feedback, ms."""
     got = threading.Event()
     arrived: dict[int, float] = {}
 
@@ -110,23 +138,119 @@ def bench_latency(service: Service, n: int) -> dict[str, Any]:
         arrived[json.loads(sample.payload.to_bytes())["seq"]] = time.perf_counter()
         got.set()
 
-    sub = service.session.declare_subscriber("coach/lat/feedback", on_feedback)
-    pub = service.session.declare_publisher("coach/lat/pose")
-    payloads = [pose_bytes(i, FRAMES[i % len(FRAMES)]) for i in range(n + 50)]
+    sub = service.session.declare_subscriber(f"coach/{robot}/feedback", on_feedback)
+    pub = service.session.declare_publisher(f"coach/{robot}/pose")
     rtts = []
-    for i, data in enumerate(payloads):
+    t0 = time.perf_counter()
+    for i in range(n):
+        data = pose_bytes(seq0 + i, FRAMES[(seq0 + i) % len(FRAMES)])
+        due = t0 + i / fps
+        delay = due - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
         got.clear()
         sent = time.perf_counter()
         pub.put(data)
         if not got.wait(2.0):
-            raise RuntimeError(f"no feedback for pose {i}")
-        if i >= 50:  # warm-up: publisher/subscriber routes, numpy caches
-            rtts.append((arrived[i] - sent) * 1e3)
-        time.sleep(0.002)
+            raise RuntimeError(f"no feedback for pose {seq0 + i}")
+        rtts.append((arrived[seq0 + i] - sent) * 1e3)
     sub.undeclare()
     pub.undeclare()
-    return {"poses": n, "p50_ms": percentile(rtts, 50), "p90_ms": percentile(rtts, 90),
-            "p99_ms": percentile(rtts, 99), "max_ms": max(rtts)}
+    return rtts
+
+
+def bench_latency(service: Service, echo: Service, n: int, fps: float, rounds: int) -> dict[str, Any]:
+    """The service beside the bare echo at the same pacing and payload, in alternating rounds
+    (a burst of load on the machine hits both alike); the first round of each is warm-up."""
+    service.start("lat")
+    per: dict[str, list[float]] = {"service": [], "echo": []}
+    seq = {"service": 0, "echo": 0}
+    for r in range(rounds + 1):
+        for name, target in (("service", service), ("echo", echo)):
+            rtts = paced_round_trips(target, "lat", n, fps, seq[name])
+            seq[name] += n
+            if r:
+                per[name].extend(rtts)
+
+    def stats(v: list[float]) -> dict[str, float]:
+        return {"p50_ms": percentile(v, 50), "p90_ms": percentile(v, 90), "p99_ms": percentile(v, 99),
+                "max_ms": max(v)}
+    out = {name: stats(v) for name, v in per.items()}
+    out["p50_over_echo"] = out["service"]["p50_ms"] / out["echo"]["p50_ms"]
+    out["p99_over_echo"] = out["service"]["p99_ms"] / out["echo"]["p99_ms"]
+    out.update({"poses_per_round": n, "rounds": rounds, "fps": fps})
+    return out
+
+
+def profile_pose_path(model_path: Path, robots: int, frames: int) -> dict[str, Any]:
+    """Where the service's CPU time goes per pose, in this process (no transport): the stages of
+    one batch of ``robots`` robots (one pose each), timed by wrapping them, CPU microseconds."""
+    from adapters.bus import decode, encode
+    import gwr.service as S
+    from gwr.store import load_model
+
+    class Bus:
+        def publish(self, key: str, payload: dict) -> None:
+            t = time.process_time()
+            encode(payload)
+            acc["encode (orjson)"] = acc.get("encode (orjson)", 0.0) + time.process_time() - t
+
+        def declare_token(self, key: str) -> None:
+            return None
+
+    acc: dict[str, float] = {}
+
+    def timed(fn: Any, label: str) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] = acc.get(label, 0.0) + time.process_time() - t
+        return wrapper
+
+    saved = {name: getattr(S, name) for name in ("filter_many", "update_many", "track_many")}
+    saved_methods = {name: getattr(S.FeedbackService, name) for name in ("_parse", "_feedback", "_after_round")}
+    try:
+        S.filter_many = timed(saved["filter_many"], "1-euro filter")
+        S.update_many = timed(saved["update_many"], "stillness gate")
+        S.track_many = timed(saved["track_many"], "phase tracker")
+        S.FeedbackService._parse = timed(saved_methods["_parse"], "validation and conversion")
+        S.FeedbackService._feedback = timed(saved_methods["_feedback"], "feedback message (and its encode)")
+        S.FeedbackService._after_round = timed(saved_methods["_after_round"],
+                                               "after the feedback: stillness, wobble, reps, verdicts")
+        ids = [f"p{i}" for i in range(robots)]
+        svc = S.FeedbackService(Bus(), load_model(model_path), ids, threaded=False, own_intake=False,
+                                scorer=timed(S.joint_errors, "scoring (batched joint_errors)"))
+        for r in ids:
+            svc._control(r, {"cmd": "start"})
+        raw = [json.dumps({"seq": f, "stamp": f / 30.0, "width": 480, "height": 320,
+                           "keypoints": np.round(FRAMES[f % len(FRAMES)], 2).tolist()}).encode() for f in range(frames)]
+        batches = [[("pose", r, raw[f], 0.0) for r in ids] for f in range(frames)]
+        t_dec = time.process_time()
+        decoded = [[(k, r, decode(p), t) for k, r, p, t in b] for b in batches]
+        decode_s = time.process_time() - t_dec
+        warm = min(20, frames // 3)
+        for b in decoded[:warm]:
+            svc._process(b)
+        acc.clear()
+        t = time.process_time()
+        for b in decoded[warm:]:
+            svc._process(b)
+        total = time.process_time() - t
+    finally:
+        for name, fn in saved.items():
+            setattr(S, name, fn)
+        for name, fn in saved_methods.items():
+            setattr(S.FeedbackService, name, fn)
+    n = robots * (frames - warm)
+    stages = {k: round(v / n * 1e6, 2) for k, v in sorted(acc.items(), key=lambda kv: -kv[1])}
+    stages["decode (orjson)"] = round(decode_s / (robots * frames) * 1e6, 2)
+    return {"robots_per_batch": robots, "poses": n, "cpu_us_per_pose_in_process": round(total / n * 1e6, 2),
+            "stages_cpu_us_per_pose": stages,
+            "note": "the encode is inside the feedback message, the stillness gate of tracked robots inside "
+                    "'after the feedback'; the rest of the total is the round's own work (interpolation, "
+                    "verdict arrays, rounding)"}
 
 
 def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float) -> dict[str, Any]:
@@ -158,6 +282,7 @@ def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float)
     pubs = {r: service.session.declare_publisher(f"coach/{r}/pose", congestion_control=zenoh.CongestionControl.BLOCK)
             for r in robots}
     n_frames = round(fps * seconds)
+    cpu0 = service.cpu_s()
     templates = [np.round(kp, 2).tolist() for kp in FRAMES]
     period = 1.0 / fps
     start = time.perf_counter()
@@ -184,6 +309,7 @@ def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float)
                 break
         time.sleep(0.05)
     drain_s = time.perf_counter() - start
+    cpu = service.cpu_s() - cpu0
     sub.undeclare()
     for p in pubs.values():
         p.undeclare()
@@ -191,7 +317,8 @@ def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float)
     return {"robots": len(robots), "fps": fps, "seconds": seconds, "poses_sent": total,
             "feedback_received": got, "dropped": total - got, "reordered": reordered,
             "send_rate_per_s": total / send_s, "throughput_per_s": got / drain_s,
-            "late_frames_of_sender": late,
+            "late_frames_of_sender": late, "service_cpu_s": round(cpu, 3),
+            "poses_per_cpu_s": round(got / cpu, 1) if cpu > 0 else None,
             "p50_ms": percentile(latencies, 50), "p99_ms": percentile(latencies, 99),
             "max_ms": max(latencies) if latencies else float("nan")}
 
@@ -249,49 +376,58 @@ def bench_scoring(params: GWRParams, sizes: list[int], rounds: int = 5) -> dict[
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--robots", type=int, default=100)
+    parser.add_argument("--robots", type=int, default=300)
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--latency-poses", type=int, default=2000)
+    parser.add_argument("--latency-poses", type=int, default=300, help="poses per round and target")
+    parser.add_argument("--latency-rounds", type=int, default=4)
     parser.add_argument("--out", type=Path, default=HERE / "results" / "service.json")
     args = parser.parse_args()
 
     params = GWRParams()
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         model = save_model(train_model(generate("01", "correct"), params), Path(tmp) / "model.npz")
+        profile = profile_pose_path(model, min(args.robots, 300), 60)
         fleet_ids = [f"f{i:03d}" for i in range(args.robots)]
         service = Service(model, ["lat", *fleet_ids])
+        echo = Service(None, ["lat"], echo=True)
         try:
-            latency = bench_latency(service, args.latency_poses)
+            latency = bench_latency(service, echo, args.latency_poses, args.fps, args.latency_rounds)
+            echo.close()
             fleet = bench_fleet(service, fleet_ids, args.fps, args.seconds)
         finally:
             exit_code = service.close()
+            if echo.proc.poll() is None:
+                echo.close()
     scoring = bench_scoring(params, [1, 10, 100, 1000])
     result = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
-        "latency": latency, "fleet": fleet, "scoring": scoring, "serve_exit_code": exit_code,
-        "targets": {"latency_p50_ms": 1.0, "latency_p99_ms": 3.0, "fleet_poses_per_s": 3000,
-                    "met": bool(latency["p50_ms"] < 1.0 and latency["p99_ms"] < 3.0
-                                and fleet["dropped"] == 0 and fleet["reordered"] == 0)},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                    "load_average_before": load_before, "load_average_after": os.getloadavg()},
+        "latency": latency, "profile": profile, "fleet": fleet, "scoring": scoring, "serve_exit_code": exit_code,
+        "targets": {"latency_p50_over_echo": 1.3, "latency_p99_ms": 3.0, "fleet_poses_per_s": 9000,
+                    "latency_met": bool(latency["p50_over_echo"] <= 1.3 and latency["service"]["p99_ms"] < 3.0),
+                    "fleet_met": bool(fleet["dropped"] == 0 and fleet["reordered"] == 0
+                                      and fleet["throughput_per_s"] >= 9000)},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
-    print(f"latency (1 robot): p50 {latency['p50_ms']:.3f} ms, p99 {latency['p99_ms']:.3f} ms")
+    lat = latency
+    print(f"latency at {lat['fps']:g} fps: service p50 {lat['service']['p50_ms']:.3f} ms, p99 "
+          f"{lat['service']['p99_ms']:.3f} ms; echo p50 {lat['echo']['p50_ms']:.3f} ms, p99 {lat['echo']['p99_ms']:.3f} ms;"
+          f" p50 {lat['p50_over_echo']:.2f}x the echo")
+    print(f"profile (CPU us/pose, {profile['robots_per_batch']} robots a batch): total "
+          f"{profile['cpu_us_per_pose_in_process']}: " + ", ".join(f"{k} {v}" for k, v in profile['stages_cpu_us_per_pose'].items()))
     print(f"fleet {fleet['robots']} robots x {fleet['fps']:g} fps: {fleet['feedback_received']}/"
           f"{fleet['poses_sent']} feedback, {fleet['reordered']} reordered, "
-          f"{fleet['throughput_per_s']:.0f}/s, p50 {fleet['p50_ms']:.2f} ms, p99 {fleet['p99_ms']:.2f} ms")
+          f"{fleet['throughput_per_s']:.0f}/s ({fleet['poses_per_cpu_s']} per CPU second of the service), "
+          f"p50 {fleet['p50_ms']:.2f} ms, p99 {fleet['p99_ms']:.2f} ms")
     for name in ("numpy", "torch"):
         rows = scoring.get(name)
         if isinstance(rows, dict):
             print(f"scoring {name}: " + ", ".join(f"n={n}: {r['us_per_call']:.0f} us/call ({r['us_per_pose']:.2f} us/pose)"
                                                   for n, r in rows.items()))
-        else:
-            print(f"scoring {name}: {rows}")
-    if "torch_vs_numpy" in scoring:
-        print("torch/numpy time: " + ", ".join(f"n={n}: {c['torch_over_numpy_time']:.2f}"
-                                               for n, c in scoring["torch_vs_numpy"].items())
-              + f"; torch ahead at: {scoring['torch_ahead_at'] or 'none'}")
-    print(f"wrote {args.out}")
+    print(f"load average {load_before} -> {os.getloadavg()}; wrote {args.out}")
     return 0
 
 

@@ -79,33 +79,54 @@ class OneEuroFilter:
 
     def update(self, keypoints: np.ndarray, stamp: float | None = None) -> np.ndarray:
         """The filtered pose (25, 3) of the next pose (25, 3); missing joints stay missing."""
-        kp = np.asarray(keypoints, dtype=np.float64)
-        xy = kp[:, :2]
-        present = kp[:, 2] > 0
+        return filter_many([self], np.asarray(keypoints, dtype=np.float64)[None], [stamp])[0]
+
+    def _tick(self, stamp: float | None) -> float:
+        """The time step to this pose: its stamp's advance when it advances by up to a second."""
         dt = 1.0 / self.fps
         if stamp is not None and self._stamp is not None and 0.0 < stamp - self._stamp <= 1.0:
             dt = stamp - self._stamp
         if stamp is not None:
             self._stamp = stamp
-        if self._x is None:
-            self._x = xy.copy()
-            self._seen = present
-            return kp.copy()
-        p = self.params
-        # a joint back after missing restarts where it is now (its raw speed is then 0)
-        fresh = (present & ~self._seen)[:, None]
-        x = np.where(fresh, xy, self._x)
-        dx = np.where(fresh, 0.0, self._dx)
-        dx_new = dx + _alpha(p.d_cutoff_hz, dt) * ((xy - x) / dt - dx)
-        speed = np.sqrt(np.einsum("jc,jc->j", dx_new, dx_new))
-        a = _alpha(p.min_cutoff_hz + p.beta * speed, dt)[:, None]
-        keep = present[:, None]
-        self._x = np.where(keep, x + a * (xy - x), self._x)
-        self._dx = np.where(keep, dx_new, self._dx)
-        self._seen = present
-        out = kp.copy()
-        out[:, :2] = np.where(keep, self._x, xy)
+        return dt
+
+
+def filter_many(filters: list[OneEuroFilter], keypoints: np.ndarray, stamps: list[float | None]) -> np.ndarray:
+    """Each filter's next pose ``keypoints[i]`` (n, 25, 3) stamped ``stamps[i]``, filtered (n, 25, 3).
+
+    The filters must be distinct and share their parameters; the arithmetic is element by element,
+    so a filter's output does not depend on the others'.
+    """
+    out = np.array(keypoints, dtype=np.float64)
+    dts = [f._tick(s) for f, s in zip(filters, stamps)]
+    rows = [i for i, f in enumerate(filters) if f._x is not None]
+    for i, f in enumerate(filters):
+        if f._x is None:  # the first pose: taken as it is
+            f._x, f._seen = out[i, :, :2].copy(), out[i, :, 2] > 0
+    if not rows:
         return out
+    p = filters[0].params
+    kp = out[rows] if len(rows) < len(filters) else out
+    group = [filters[i] for i in rows]
+    xy = kp[:, :, :2]
+    present = kp[:, :, 2] > 0
+    dt = np.array([dts[i] for i in rows])[:, None, None]
+    last_x = np.stack([f._x for f in group])
+    last_dx = np.stack([f._dx for f in group])
+    # a joint back after missing restarts where it is now (its raw speed is then 0)
+    fresh = (present & ~np.stack([f._seen for f in group]))[..., None]
+    x = np.where(fresh, xy, last_x)
+    dx = np.where(fresh, 0.0, last_dx)
+    dx_new = dx + _alpha(p.d_cutoff_hz, dt) * ((xy - x) / dt - dx)
+    speed = np.sqrt((dx_new * dx_new).sum(axis=2))
+    a = _alpha(p.min_cutoff_hz + p.beta * speed, dt[:, :, 0])[..., None]
+    keep = present[..., None]
+    new_x = np.where(keep, x + a * (xy - x), last_x)
+    new_dx = np.where(keep, dx_new, last_dx)
+    for k, f in enumerate(group):
+        f._x, f._dx, f._seen = new_x[k], new_dx[k], present[k]
+    out[rows, :, :2] = np.where(keep, new_x, xy)
+    return out
 
 
 def smooth_sequence(keypoints: np.ndarray, stamps: np.ndarray | None = None, *, fps: float = 30.0,

@@ -135,11 +135,9 @@ class RobotState:
                 noise = np.sqrt(np.nanmean(np.stack(pooled) ** 2, axis=0)) if pooled else noise
         self.thresholds = joint_thresholds(params, noise)
 
-    def track(self, tracker: PhaseTracker, filtered: np.ndarray, stamp: float, still: bool,
-              params: GWRParams) -> PhaseUpdate:
-        """Place one filtered pose along the trajectory; keep it for the wobble when still outside a
-        rep (a new run after each rep); a rep that starts takes the thresholds measured so far."""
-        update = tracker.update(filtered, stamp)
+    def tracked(self, update: PhaseUpdate, filtered: np.ndarray, still: bool, params: GWRParams) -> PhaseUpdate:
+        """Take the tracker's verdict on one filtered pose; keep the pose for the wobble when still
+        outside a rep (a new run after each rep); a rep that starts takes the thresholds measured so far."""
         if update.started:
             self.update_thresholds(params)
             self._run += 1
@@ -157,7 +155,7 @@ class RobotState:
             self.rep.append((raw, update.clock, update.phase, stamp))
             self.rep_frame += 1
 
-    def rep_verdict(self, params: GWRParams, tempo: float) -> dict[str, Any]:
+    def rep_verdict(self, params: GWRParams, tempo: float, thresholds: np.ndarray | None) -> dict[str, Any]:
         """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
 
         Live, each frame's phase is the forward filter's, which lags the person by a frame or two
@@ -166,7 +164,9 @@ class RobotState:
         zero-phase smoothed baseline. The rep, once done, is seen whole as a recording is: its
         poses smoothed forwards and backwards, its frames aligned by the Viterbi path within a
         few steps of the live phases (:func:`gwr.phase.refine`) and scored there, so what Pepper
-        says about a rep depends on neither lag.
+        says about a rep depends on neither lag. ``thresholds``: the red thresholds in force when
+        its last frame was tracked (a batch tracks a robot's later frames, and may start its next
+        rep, before this verdict).
         """
         clock = np.array([c for _, c, _, _ in self.rep])
         frames = smooth_sequence(np.stack([f for f, _, _, _ in self.rep]), clock)
@@ -175,7 +175,7 @@ class RobotState:
         phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
         errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale,
                               tolerance=timing_tolerance(clock, params, followed.reference.fps))
-        red = red_joints(errors, params, self.thresholds)
+        red = red_joints(errors, params, thresholds)
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
                 **rep_summary(errors, red, params, tempo)}

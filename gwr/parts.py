@@ -37,6 +37,12 @@ MEMBERS[np.arange(len(_PAIRS)), PART] = 1.0
 ANCHOR_USED = ANCHOR > 0
 ANCHOR_COUNT = ANCHOR_USED.sum(axis=1)
 FEET_INDEX = np.array(FEET)
+if (ANCHOR_COUNT > 1).any() or (np.diff(PART) < 0).any():
+    raise AssertionError("each phase joint's origin is one joint or the feet, and the joints are grouped by part")
+ANCHOR_OF = np.where(ON_FEET, 0, ANCHOR_USED.argmax(axis=1))  # (J,) the origin joint (0 on the feet: unused)
+PART_START = np.flatnonzero(np.r_[True, np.diff(PART) > 0])  # (P,) first joint of each part
+_FOOT = np.zeros(N_JOINTS, bool)
+_FOOT[list(FEET)] = True
 
 
 def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
@@ -66,7 +72,8 @@ class PartObserver:
     """The person's part displacements from their own standing pose, in the trajectory's pixels.
 
     :meth:`displacement` is :func:`part_displacement` for one pose, written out for the live
-    service's per-frame budget (the same numbers; ``test_phase`` holds them equal).
+    service's per-frame budget (the same numbers; ``test_phase`` holds them equal); the live
+    service measures a round of robots at once (:func:`displacements`).
     """
 
     def __init__(self, standing: np.ndarray, scale: float, part_range: np.ndarray) -> None:
@@ -75,34 +82,13 @@ class PartObserver:
         st = np.asarray(standing, dtype=np.float64)
         self.standing = st
         self._st_xy = st[:, :2]
-        local = st[JOINT, :2] - ANCHOR @ st[:, :2]
-        self._st_local = np.where(ON_FEET[:, None], st[JOINT, :2], local)
+        self._st_local = np.where(ON_FEET[:, None], st[JOINT, :2], st[JOINT, :2] - st[ANCHOR_OF, :2])
 
     def displacement(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(J, 2) displacement (0 where unseen), (J,) seen and (P,) departure (share of the part's
-        range) of one pose (25, 3)."""
-        kp = np.asarray(keypoints, dtype=np.float64)
-        xy = kp[:, :2]
-        present = kp[:, 2] > 0
-        feet = present[FEET_INDEX]
-        if feet.sum() >= 2:
-            idx, w = FEET_INDEX, feet.astype(np.float64)
-        else:  # fewer than two feet seen: every seen joint
-            idx, w = slice(None), present.astype(np.float64)
-        d = xy[idx] - self._st_xy[idx]
-        t = (w @ d) / max(w.sum(), 1.0)
-        r = d - t
-        w = w / (1.0 + np.einsum("jc,jc->j", r, r) / ANCHOR_SCALE_PX ** 2)
-        t = (w @ d) / max(w.sum(), 1e-12)
-        anchor = ANCHOR @ xy
-        anchor[ON_FEET] = t
-        disp = (xy[JOINT] - anchor - self._st_local) / self.scale
-        seen = present[JOINT] & ((ANCHOR_USED @ present) >= ANCHOR_COUNT)
-        disp[~seen] = 0.0
-        norm = np.sqrt(np.einsum("jc,jc->j", disp, disp))
-        count = seen @ MEMBERS
-        moved = (norm * seen) @ MEMBERS / np.maximum(count, 1)
-        return disp, seen, np.minimum(moved / self.part_range, 1.0)
+        range) of one pose (25, 3): :func:`displacements` of one."""
+        disp, seen, departure = displacements(np.asarray(keypoints, dtype=np.float64)[None], [self])
+        return disp[0], seen[0], departure[0]
 
     def displacements(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`displacement` of every pose of (n, 25, 3) at once (offline alignment)."""
@@ -113,3 +99,36 @@ class PartObserver:
         norm = np.sqrt(np.einsum("njc,njc->nj", disp, disp))
         moved = (norm * seen) @ MEMBERS / np.maximum(seen @ MEMBERS, 1)
         return disp, seen, np.minimum(moved / self.part_range, 1.0)
+
+
+def displacements(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`PartObserver.displacement` of frame ``keypoints[i]`` (m, 25, 3) by ``observers[i]``:
+    (m, J, 2), (m, J), (m, P). Row by row (each row's sums along its own memory), so a frame's
+    result does not depend on the other rows: a robot measured alone or in a batch gets the same bits."""
+    st_xy = np.stack([o._st_xy for o in observers]) if len(observers) > 1 else observers[0]._st_xy[None]
+    local = np.stack([o._st_local for o in observers]) if len(observers) > 1 else observers[0]._st_local[None]
+    scale = np.array([o.scale for o in observers])
+    part_range = np.stack([o.part_range for o in observers]) if len(observers) > 1 else observers[0].part_range[None]
+    xy = keypoints[..., :2]
+    present = keypoints[..., 2] > 0
+    feet = present & _FOOT
+    w = np.where((feet.sum(axis=1) >= 2)[:, None], feet, present).astype(np.float64)  # (m, 25)
+    d = xy - st_xy
+    t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1.0)[:, None]
+    r = d - t[:, None]
+    w = w / (1.0 + (r * r).sum(axis=2) / ANCHOR_SCALE_PX ** 2)
+    t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
+    anchor = xy[:, ANCHOR_OF]
+    anchor[:, ON_FEET] = t[:, None]
+    disp = (xy[:, JOINT] - anchor - local) / scale[:, None, None]
+    seen = present[:, JOINT] & (present[:, ANCHOR_OF] | ON_FEET)
+    disp[~seen] = 0.0
+    norm = np.sqrt((disp * disp).sum(axis=2))
+    count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
+    moved = np.add.reduceat(norm * seen, PART_START, axis=1) / np.maximum(count, 1)
+    return disp, seen, np.minimum(moved / part_range, 1.0)
+
+
+def _weighted(w: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Sum over the joints of w (m, 25) times d (m, 25, 2): (m, 2), each row summed on its own."""
+    return (w[:, None, :] * d.transpose(0, 2, 1)).sum(axis=2)

@@ -46,12 +46,14 @@ import numpy as np
 
 from gwr.body25 import N_JOINTS
 from gwr.feedback import body_height
-from gwr.parts import MEMBERS, PART, PartObserver, part_displacement
+from gwr.parts import MEMBERS, PART, PartObserver, displacements, part_displacement
+from gwr.phase_kernels import costs, joint_weights, predict
 from gwr.reps import RepCounter, RepSpan
 
 logger = logging.getLogger(__name__)
 
 SUPPORT = 1e-9  # states whose belief is below this share of the largest are not weighed
+COST_ROWS = 32  # frames whose costs are computed together
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,13 @@ class PhaseReference:
         self.duration_s = max(self.finish_step - self.start_step, 1.0) / self.fps
         self._start_region = np.flatnonzero(self.states <= self.leave_step)
         self._end_region = np.flatnonzero(self.states >= self.return_step)
+        # laid out for the kernels (gwr.phase_kernels): the joints of the parts that tell the phase
+        # (the others weigh 0 in every frame), their x and y displacements, the standing regions
+        self.used = np.flatnonzero(self.informative[PART])
+        self._tx = np.ascontiguousarray(self.displacement[:, self.used, 0])  # (n_states, U)
+        self._ty = np.ascontiguousarray(self.displacement[:, self.used, 1])
+        self._start_mask = self.states <= self.leave_step
+        self._end_mask = self.states >= self.return_step
 
     def _crossing(self, d: np.ndarray, fraction: float, peak: int, *, down: bool) -> float:
         """First state on the way down beyond ``fraction`` of the excursion from the start; on the
@@ -172,30 +181,21 @@ class PhaseReference:
              states: np.ndarray | None = None) -> np.ndarray:
         """Robust cost px of one frame's part displacements (J, 2) (module docstring), at every
         state or at ``states`` (indices) only; ``seen`` (J,) marks the joints measured."""
-        table = self.displacement if states is None else self.displacement[states]
-        diff = table - displacement
-        err = np.minimum(np.sqrt(np.einsum("sjc,sjc->sj", diff, diff)), self.params.cap_px)
-        count = seen @ MEMBERS
-        weight = np.where((count > 0) & self.informative, np.maximum(departure, self.params.weight_floor), 0.0)
-        total = weight.sum()
-        if total <= 0:
-            return np.zeros(len(table))
-        per_joint = (weight / (np.maximum(count, 1) * total))[PART] * seen  # (J,): part weight over its joints
-        return err @ per_joint
+        per_joint = joint_weights(np.asarray(seen)[None], np.asarray(departure)[None], self.informative[None],
+                                  self.params.weight_floor)[:, self.used]
+        tx, ty = (self._tx, self._ty) if states is None else (self._tx[states], self._ty[states])
+        disp = np.asarray(displacement, dtype=np.float64)[None][:, self.used]
+        return costs(tx, ty, disp, per_joint, self.params.cap_px)[0]
 
     def costs(self, displacement: np.ndarray, seen: np.ndarray, departure: np.ndarray,
-              chunk: int = 64) -> np.ndarray:
+              chunk: int = COST_ROWS) -> np.ndarray:
         """:meth:`cost` of many frames (n, J, 2), (n, J), (n, P) at every state: (n, n_states)."""
-        p = self.params
-        count = seen @ MEMBERS  # (n, P)
-        weight = np.where((count > 0) & self.informative, np.maximum(departure, p.weight_floor), 0.0)
-        total = weight.sum(axis=1, keepdims=True)
-        per_joint = (weight / (np.maximum(count, 1) * np.where(total > 0, total, 1.0)))[:, PART] * seen  # (n, J)
-        out = np.empty((len(displacement), self.n_states))
-        for a in range(0, len(displacement), chunk):
-            diff = self.displacement[None] - displacement[a:a + chunk, None]  # (c, S, J, 2)
-            err = np.minimum(np.sqrt(np.einsum("nsjc,nsjc->nsj", diff, diff)), p.cap_px)
-            out[a:a + chunk] = np.einsum("nsj,nj->ns", err, per_joint[a:a + chunk])
+        per_joint = joint_weights(seen, departure, np.broadcast_to(self.informative, departure.shape),
+                                  self.params.weight_floor)[:, self.used]
+        disp = np.asarray(displacement, dtype=np.float64)[:, self.used]
+        out = np.empty((len(disp), self.n_states))
+        for a in range(0, len(disp), chunk):  # chunks small enough for the cache: (rows, states, joints)
+            out[a:a + chunk] = costs(self._tx, self._ty, disp[a:a + chunk], per_joint[a:a + chunk], self.params.cap_px)
         return out
 
 
@@ -235,6 +235,7 @@ class PhaseTracker:
         self.phase = 0.0
         self.clock = 0.0  # seconds since the first pose, by the stamps where they make sense
         self._stamp: float | None = None
+        self._dt = 0.0
         self._belief = np.zeros(reference.n_states)
         self._belief[reference._start_region] = 1.0 / len(reference._start_region)
 
@@ -247,58 +248,91 @@ class PhaseTracker:
         return self.counter.in_rep
 
     def update(self, keypoints: np.ndarray, stamp: float | None = None) -> PhaseUpdate:
-        """Take the next pose (25, 3) stamped ``stamp`` seconds."""
-        self.frame += 1
+        """Take the next pose (25, 3) stamped ``stamp`` seconds (:func:`track_many` of one)."""
+        return track_many([self], np.asarray(keypoints, dtype=np.float64)[None], [stamp])[0]
+
+    def _tick(self, stamp: float | None) -> int:
+        """Advance the tracker's own clock by this pose; the band of states it may move."""
+        # the stamps where they advance by up to max_gap_s, else one frame at the trajectory's
+        # rate (a stamp that repeats, goes back or jumps is no clock)
         ref, p = self.ref, self.ref.params
-        # the tracker's own clock: the stamps where they advance by up to max_gap_s, else one frame
-        # at the trajectory's rate (a stamp that repeats, goes back or jumps is no clock)
+        self.frame += 1
         dt = 1.0 / ref.fps
         if stamp is not None and self._stamp is not None and 0.0 < stamp - self._stamp <= p.max_gap_s:
             dt = stamp - self._stamp
         if stamp is not None:
             self._stamp = stamp
         self.clock = dt if self.frame == 0 else self.clock + dt
-        disp, seen, departure = self.observer.displacement(keypoints)
-        belief = _predict(self._belief, ref, ref.band(dt))
-        # the evidence only where the belief can be: a rep in progress has a few states to weigh
-        support = np.flatnonzero(belief > SUPPORT * belief.max())
-        cost = ref.cost(disp, seen, departure, support)
-        weighed = np.zeros_like(belief)
-        weighed[support] = belief[support] * np.exp(-(cost - cost.min()) / p.sigma_px)
-        belief = weighed
-        total = belief.sum()
-        self._belief = belief / total if total > 0 else np.full(ref.n_states, 1.0 / ref.n_states)
-        best = int(np.argmax(self._belief))
-        lo, hi = max(0, best - p.substeps), min(ref.n_states, best + p.substeps + 1)
-        w = self._belief[lo:hi]
-        phase = float(w @ ref.states[lo:hi] / w.sum())
-        if self.counter.in_rep and phase > ref.leave_step:
+        self._dt = dt
+        return ref.band(dt)
+
+    def _advance(self, belief: np.ndarray, phase: float) -> PhaseUpdate:
+        """Take the new belief and phase; count reps."""
+        self._belief = belief
+        if self.counter.in_rep and phase > self.ref.leave_step:
             phase = max(phase, self.phase)  # never backward within a rep
         self.phase = phase
-        started, finished, aborted = self.counter.update(phase, self.clock, self.frame)
-        return PhaseUpdate(phase, self.counter.in_rep, started, finished, aborted, self.counter.reps,
-                           self.counter.tempo, self.counter.spans[-1] if finished else None, self.clock, dt)
+        c = self.counter
+        started, finished, aborted = c.update(phase, self.clock, self.frame)
+        return PhaseUpdate(phase, c.in_rep, started, finished, aborted, c.reps, c.tempo,
+                           c.spans[-1] if finished else None, self.clock, self._dt)
 
 
-def _predict(belief: np.ndarray, ref: PhaseReference, band: int) -> np.ndarray:
-    """One transition of the belief (module docstring: moves): forward within ``band`` states,
-    the standing end to the standing start, a rare restart. Sums (filtering)."""
-    p = ref.params
-    b = belief.copy()
-    end, start = ref._end_region, ref._start_region
-    wrapped = p.p_wrap * b[end].sum()
-    b[end] *= 1.0 - p.p_wrap
-    restart = p.p_restart * b.sum()
-    b *= 1.0 - p.p_restart
-    b[start] += (wrapped + restart) / len(start)
-    cs = np.concatenate(([0.0], np.cumsum(b)))
-    idx = np.arange(ref.n_states)
-    out = cs[idx + 1] - cs[np.maximum(idx - band, 0)]
-    out /= band + 1
-    n = ref.n_states
-    overflow = np.maximum(idx + band - (n - 1), 0) / (band + 1)
-    out[-1] += float(b @ overflow)
-    return out
+def track_many(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: list[float | None]) -> list[PhaseUpdate]:
+    """Each tracker's next pose ``keypoints[i]`` (n, 25, 3) stamped ``stamps[i]``, in one pass per
+    kind of trajectory (number of states and parameters); the trackers must be distinct. A
+    tracker's result does not depend on the others' (:mod:`gwr.phase_kernels`)."""
+    out: list[PhaseUpdate | None] = [None] * len(trackers)
+    groups: dict[tuple, list[int]] = {}
+    for i, t in enumerate(trackers):
+        groups.setdefault((t.ref.n_states, t.ref.params), []).append(i)
+    for rows in groups.values():
+        updates = _track_group([trackers[i] for i in rows], keypoints[rows] if len(rows) < len(trackers) else keypoints,
+                               [stamps[i] for i in rows])
+        for i, update in zip(rows, updates):
+            out[i] = update
+    return out  # type: ignore[return-value]
+
+
+def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: list[float | None]) -> list[PhaseUpdate]:
+    """The forward step (module docstring: decoding) of trackers whose trajectories have the same
+    states and parameters."""
+    refs = [t.ref for t in trackers]
+    p, states, n = refs[0].params, refs[0].states, refs[0].n_states
+    bands = np.array([t._tick(s) for t, s in zip(trackers, stamps)])
+    disp, seen, departure = displacements(keypoints, [t.observer for t in trackers])
+    one = len(trackers) == 1
+    belief = predict(trackers[0]._belief[None] if one else np.stack([t._belief for t in trackers]),
+                     _rows([r._start_mask for r in refs]), _rows([r._end_mask for r in refs]),
+                     np.array([len(r._start_region) for r in refs], dtype=np.float64), bands, p.p_wrap, p.p_restart)
+    per_joint = joint_weights(seen, departure, _rows([r.informative for r in refs]), p.weight_floor)
+    cost = np.empty_like(belief)
+    by_ref: dict[int, list[int]] = {}
+    for i, r in enumerate(refs):
+        by_ref.setdefault(id(r), []).append(i)
+    for rows in by_ref.values():  # chunks small enough for the cache: (rows, states, joints)
+        ref = refs[rows[0]]
+        for lo in range(0, len(rows), COST_ROWS):
+            chunk = rows[lo:lo + COST_ROWS]
+            cost[chunk] = costs(ref._tx, ref._ty, disp[chunk][:, ref.used], per_joint[chunk][:, ref.used], p.cap_px)
+    # the evidence only where the belief can be: states below SUPPORT of the largest are not weighed
+    support = belief > SUPPORT * belief.max(axis=1, keepdims=True)
+    lowest = np.where(support, cost, np.inf).min(axis=1, keepdims=True)
+    weighed = np.where(support, belief * np.exp(-(cost - lowest) / p.sigma_px), 0.0)
+    total = weighed.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        posterior = np.where(total > 0, weighed / total, 1.0 / n)
+    # the maximum refined to a fraction of a step: the mean over its neighbourhood
+    window = posterior.argmax(axis=1)[:, None] + np.arange(-p.substeps, p.substeps + 1)
+    inside = (window >= 0) & (window < n)
+    idx = np.clip(window, 0, n - 1)
+    w = np.where(inside, np.take_along_axis(posterior, idx, axis=1), 0.0)
+    phases = (w * states[idx]).sum(axis=1) / w.sum(axis=1)
+    return [t._advance(posterior[i], float(phases[i])) for i, t in enumerate(trackers)]
+
+
+def _rows(arrays: list[np.ndarray]) -> np.ndarray:
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
 
 
 @dataclass

@@ -56,6 +56,7 @@ class Profiles:
         self.model, self.data_dir = model, data_dir
         self._histories: dict[str, list[dict[str, Any]]] = {}
         self._dirty: set[str] = set()
+        self._read: dict[str, tuple[int, int]] = {}  # user -> (mtime_ns, size) of the file as last read or written
 
     def path(self, user: str) -> Path | None:
         return None if self.data_dir is None else profile_path(self.data_dir, user)
@@ -78,19 +79,25 @@ class Profiles:
             self._dirty.add(user)
             return False
         self._dirty.discard(user)
+        self._read[user] = _stamp(path)
         logger.info("profile of %s saved to %s", user, path)
         return True
 
     def ensure(self, user: str) -> None:
-        """Load a known user's profile from disk the first time they are seen.
+        """Load a known user's profile from disk the first time they are seen, and again when its
+        file changed since this process last read or wrote it (another replica sharing the data
+        directory enrolled them); history entries not yet saved here are kept.
 
         A profile that cannot be used (corrupt, of a newer format, another user's, or not fitting
         this model) is moved aside (:func:`gwr.store.quarantine`) and the user starts as new:
         their next save writes a fresh profile beside the kept bad one.
         """
         path = self.path(user)
-        if path is None or user in self._histories or not path.exists():
+        if path is None or not path.exists():
             return
+        if user in self._histories and self._read.get(user) == _stamp(path):
+            return  # as last read or written here; another replica sharing the folder may rewrite it
+        unsaved = self._histories.get(user, []) if user in self._dirty else []
         try:
             name, sets, history = load_profile(path)
             if name != user:
@@ -103,10 +110,19 @@ class Profiles:
                 raise ValueError(f"{exc}; and it cannot be moved aside: {move}") from None
             self._histories[user] = []
             return
-        self._histories[name] = history
+        self._histories[name] = history + [e for e in unsaved if e not in history]
+        self._read[user] = _stamp(path)
         logger.info("profile of %s loaded from %s (%d subnode set(s))", user, path, len(sets))
 
     def flush(self) -> None:
         """Save every profile with unsaved changes."""
         for user in sorted(self._dirty):
             self.save(user)
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    try:
+        st = path.stat()
+    except OSError:
+        return (0, 0)
+    return (st.st_mtime_ns, st.st_size)

@@ -82,11 +82,12 @@ from gwr.messages import (
     finite_number,
     key,
 )
-from gwr.phase import PhaseReference, PhaseUpdate, interpolate
+from gwr.filters import filter_many
+from gwr.phase import PhaseReference, PhaseUpdate, interpolate, track_many
 from gwr.positioning import check_positioning, usable
 from gwr.profiles import Profiles
 from gwr.scoring import candidate_phases, unlike_standing
-from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, StillnessGate
+from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, StillnessGate, update_many
 from gwr.subnode import SubnodeGWR, check_user_id, learning_needed
 
 if TYPE_CHECKING:
@@ -97,6 +98,7 @@ logger = logging.getLogger(__name__)
 LOST_AFTER_S = 1.0
 POSITIONING_PERIOD_S = 0.4  # 2.5 Hz, above the contract's 2 Hz with a timer's slack
 CONTROL_TIMEOUT_S = 5.0
+INLINE_GAP_S = 0.002  # a pose this long after the previous one comes alone: handled on arrival
 ENROLL_TAIL_S = 0.4  # recorded after the enrolment rep ends, before it is learnt
 OWN_BODY_JOINT_FACTOR = 2.0  # a user on their own subnodes is learnt again when a joint is this × d_t,pose off
 Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
@@ -105,30 +107,41 @@ Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> e
 _NUMBER_TYPES = {int, float}
 
 
-def _fast_pose(data: Any) -> Pose | None:
-    """A plainly valid pose checked in a few vectorised steps, else None.
+def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
+    """A plainly valid pose and its keypoints (25, 3) checked in a few vectorised steps, else None.
 
     Accepts a subset of what :meth:`Pose.from_dict` accepts (JSON ints and floats only, no
     integral floats for the integers); anything else goes to it, for its verdict and message.
-    ``keypoints`` stays the received list of lists (the service reads it with ``np.array``).
     """
     if type(data) is not dict:
         return None
-    seq, stamp, width, height, kps = (data.get(k) for k in ("seq", "stamp", "width", "height", "keypoints"))
+    try:
+        seq, stamp, width, height, kps = (data["seq"], data["stamp"], data["width"], data["height"],
+                                          data["keypoints"])
+    except KeyError:
+        return None
     if not (type(seq) is int and type(width) is int and type(height) is int
             and type(stamp) in _NUMBER_TYPES and finite_number(stamp)
             and 0 < width <= MAX_DIMENSION and 0 < height <= MAX_DIMENSION
-            and type(kps) is list and len(kps) == N_JOINTS and all(type(k) is list for k in kps)
+            and type(kps) is list and len(kps) == N_JOINTS and set(map(type, kps)) == _LIST
             and set(map(type, chain.from_iterable(kps))) <= _NUMBER_TYPES):
         return None
     try:
         arr = np.array(kps, dtype=np.float64)
     except (ValueError, OverflowError):  # ragged
         return None
-    if (arr.shape != (N_JOINTS, 3) or not np.isfinite(arr).all()
-            or np.abs(arr).max() > 10 * MAX_DIMENSION or arr[:, 2].min() < 0.0 or arr[:, 2].max() > 1.0):
+    if arr.shape != (N_JOINTS, 3):
         return None
-    return Pose(seq=seq, stamp=float(stamp), width=width, height=height, keypoints=kps)
+    lo, hi = arr.min(axis=0).tolist(), arr.max(axis=0).tolist()
+    # written so that a NaN fails every comparison
+    if not (lo[0] >= -_LIMIT and lo[1] >= -_LIMIT and hi[0] <= _LIMIT and hi[1] <= _LIMIT
+            and lo[2] >= 0.0 and hi[2] <= 1.0):
+        return None
+    return Pose(seq=seq, stamp=float(stamp), width=width, height=height, keypoints=kps), arr
+
+
+_LIST = {list}
+_LIMIT = 10 * MAX_DIMENSION
 
 
 @dataclass
@@ -149,6 +162,11 @@ class _Frame:
     update: PhaseUpdate | None = None  # None: nothing selected yet
     reps: int = 0  # the robot's reps when this pose was tracked
     tolerance: float = 0.0  # timing tolerance, trajectory steps (gwr.scoring.timing_tolerance)
+    usable: bool = False  # enough confident joints to follow
+    still: bool = False  # the stillness gate's verdict on it
+    gated: bool = False  # the gate took it before tracking (the robot was not tracked yet)
+    errors: np.ndarray | None = None  # (25,) its errors, once scored
+    red: np.ndarray | None = None  # (25,) its red joints, once scored
 
 
 class FeedbackService:
@@ -183,7 +201,8 @@ class FeedbackService:
                  clock: Callable[[], float] = time.monotonic, threaded: bool = True,
                  scorer: Scorer = joint_errors, selection: str = "user",
                  learning_trigger: str = "any_joint", still_frames: int = STILL_FRAMES,
-                 still_px_per_frame: float = STILL_PX_PER_FRAME, red_window: int = 3) -> None:
+                 still_px_per_frame: float = STILL_PX_PER_FRAME, red_window: int = 3,
+                 own_intake: bool = True) -> None:
         model._check_fitted()
         if not isinstance(red_window, int) or not 1 <= red_window <= 30:
             raise ValueError(f"red_window={red_window!r} must be an integer in 1..30")
@@ -194,51 +213,83 @@ class FeedbackService:
         self.data_dir = Path(data_dir) if data_dir is not None else None
         self.clock, self.threaded, self.scorer = clock, threaded, scorer
         robots = list(dict.fromkeys(robots))
-        if not robots:
+        if not robots and own_intake:
             raise ValueError("robots: at least one robot id is needed")
         for r in robots:
             check_robot_id(r)
         StillnessGate(still_frames, still_px_per_frame)  # checks them once, with a clear message
-        self.robots: dict[str, RobotState] = {
-            r: RobotState(r, still=StillnessGate(still_frames, still_px_per_frame)) for r in robots}
+        self._still = (still_frames, still_px_per_frame)
+        self.own_intake = own_intake
+        self.robots: dict[str, RobotState] = {}
+        self._keys: dict[str, dict[str, str]] = {}
+        for r in robots:
+            self._new_robot(r)
         self._trajectories: dict[tuple[str, str | None], Followed] = {}
-        self._keys = {r: {k: key(r, k, prefix) for k in ("pose", "feedback", "events", "control", "service")}
-                      for r in robots}
         self.profiles = Profiles(model, self.data_dir)
         self._lock = threading.RLock()
         self._queue: deque = deque()
         self._idle = False  # the worker waits for work
+        self._inline = False  # a pose is being handled on the transport's thread
+        self._last_arrival = -math.inf
         self._wake = threading.Condition()
         self._worker: threading.Thread | None = None
         self._running = False
         self._handles: list[Any] = []
-        self._tokens: list[Any] = []
+        self._tokens: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> FeedbackService:
-        """Subscribe, declare the control queryables and the liveliness tokens, start the worker."""
+        """Subscribe, declare the control queryables and the liveliness tokens, start the worker.
+
+        Without ``own_intake`` the caller delivers poses and controls (:meth:`submit_pose`,
+        :meth:`submit_control`; :mod:`gwr.fleet` does, for the robots a replica owns) and only
+        the service tokens are declared here.
+        """
         self._running = True
         if self.threaded:
             self._worker = threading.Thread(target=self._work, name="feedback-service", daemon=True)
             self._worker.start()
+        if self.own_intake:
+            for robot, keys in self._keys.items():
+                self._handles.append(self.bus.subscribe(keys["pose"], self._pose_callback(robot)))
+                self._handles.append(self.bus.declare_queryable(keys["control"], self._control_callback(robot)))
         for robot, keys in self._keys.items():
-            self._handles.append(self.bus.subscribe(keys["pose"], self._pose_callback(robot)))
-            self._handles.append(self.bus.declare_queryable(keys["control"], self._control_callback(robot)))
-        for keys in self._keys.values():
-            self._tokens.append(self.bus.declare_token(keys["service"]))
+            self._tokens[robot] = self.bus.declare_token(keys["service"])
         logger.info("feedback service up for %d robot(s): %s", len(self.robots), ", ".join(self.robots))
         return self
 
+    def add_robot(self, robot: str) -> None:
+        """Serve ``robot`` from now on (fresh state; its service token declared)."""
+        with self._lock:
+            if robot in self.robots:
+                return
+            self._new_robot(robot)
+        if self._running:
+            self._tokens[robot] = self.bus.declare_token(self._keys[robot]["service"])
+        logger.info("%s: served here", robot)
+
+    def remove_robot(self, robot: str) -> None:
+        """Stop serving ``robot``: its token withdrawn, its state and anything queued for it dropped
+        (a user's saved profile stays on disk; what an enrolment in progress recorded is lost)."""
+        token = self._tokens.pop(robot, None)
+        if token is not None:
+            _withdraw(token)
+        with self._lock:
+            st = self.robots.pop(robot, None)
+            self._keys.pop(robot, None)
+        if st is not None:
+            logger.info("%s: no longer served here (%d poses in)", robot, st.stats["poses_in"])
+
+    def _new_robot(self, robot: str) -> None:
+        check_robot_id(robot)
+        self.robots[robot] = RobotState(robot, still=StillnessGate(*self._still))
+        self._keys[robot] = {k: key(robot, k, self.prefix) for k in ("pose", "feedback", "events", "control", "service")}
+
     def close(self) -> None:
         """Withdraw the tokens, stop taking messages, finish what is queued, flush profiles."""
-        for handle in self._tokens + self._handles:
-            withdraw = getattr(handle, "close", None) or getattr(handle, "undeclare", None)
-            if callable(withdraw):
-                try:
-                    withdraw()
-                except Exception as exc:  # noqa: BLE001 - a closing transport may already have dropped it
-                    logger.debug("undeclaring failed: %s", exc)
-        self._tokens, self._handles = [], []
+        for handle in list(self._tokens.values()) + self._handles:
+            _withdraw(handle)
+        self._tokens, self._handles = {}, []
         self._running = False
         with self._wake:
             self._wake.notify_all()
@@ -272,15 +323,36 @@ class FeedbackService:
         return on_control
 
     def submit_pose(self, robot: str, payload: Any) -> None:
-        """Take one pose payload (a dict as received) for ``robot``."""
-        item = ("pose", robot, payload, self.clock())
+        """Take one pose payload (a dict as received) for ``robot``.
+
+        When the worker waits for work, nothing is queued and the pose comes alone (none in the
+        last ``INLINE_GAP_S``), the pose is handled right here on the caller's (the transport's)
+        thread: one pose at 30 fps then costs no hand-off to the worker and no thread wake-up.
+        Otherwise it is queued for the worker's next batch (a fleet's burst is cheaper batched);
+        the worker, woken only when it waits, takes it after the pose in hand, so a robot's order
+        holds.
+        """
+        now = self.clock()
+        item = ("pose", robot, payload, now)
         if not self.threaded:
             self._process([item])
             return
-        self._queue.append(item)  # deque.append is atomic; the worker is woken only when it waits
-        if self._idle:
-            with self._wake:
-                self._wake.notify()
+        with self._wake:
+            # inline only for a pose that comes alone: in a burst the worker's batch is cheaper
+            alone, self._last_arrival = now - self._last_arrival >= INLINE_GAP_S, now
+            inline = alone and self._idle and not self._queue and not self._inline
+            if inline:
+                self._inline = True
+            else:
+                self._queue.append(item)
+                if self._idle:
+                    self._wake.notify()
+        if inline:
+            try:
+                self._process_safely([item])
+            finally:
+                with self._wake:
+                    self._inline = False
 
     def submit_control(self, robot: str, request: Any) -> dict[str, Any]:
         """Handle one control request; always returns a reply dict."""
@@ -317,14 +389,17 @@ class FeedbackService:
                 self._queue.clear()
             if not items:
                 return
-            try:
-                self._process(items)
-            except Exception:  # the worker must outlive one bad batch; its poses are lost, counted
-                logger.exception("feedback service: a batch of %d message(s) failed", len(items))
-                with self._lock:
-                    for item in items:
-                        if item[0] == "pose":
-                            self.robots[item[1]].stats["dropped"] += 1
+            self._process_safely(items)
+
+    def _process_safely(self, items: list[tuple]) -> None:
+        try:
+            self._process(items)
+        except Exception:  # the worker must outlive one bad batch; its poses are lost, counted
+            logger.exception("feedback service: a batch of %d message(s) failed", len(items))
+            with self._lock:
+                for item in items:
+                    if item[0] == "pose" and item[1] in self.robots:
+                        self.robots[item[1]].stats["dropped"] += 1
 
     def _process(self, items: list[tuple]) -> None:
         run: list[tuple] = []
@@ -344,18 +419,82 @@ class FeedbackService:
             self._score(run)
 
     # ------------------------------------------------------------------ scoring
+    def _rounds(self, items: list[tuple]) -> list[list[tuple]]:
+        """A run of poses split into rounds, a round holding at most one pose per robot (the next
+        pose of each): the robots of a round are independent, each robot's rounds in its order."""
+        rounds: list[list[tuple]] = []
+        seen: dict[str, int] = {}
+        for item in items:
+            k = seen.get(item[1], 0)
+            seen[item[1]] = k + 1
+            if k == len(rounds):
+                rounds.append([])
+            rounds[k].append(item)
+        return rounds
+
+    def _parse_round(self, items: list[tuple]) -> list[_Frame]:
+        """One pose per robot: parse each, then filter and track them all at once (what the
+        feedback needs; the rest waits for :meth:`_after_round`)."""
+        parsed = [self._parse(r, p, t) for _, r, p, t in items]
+        frames = [f for f in parsed if f is not None]
+        live = [f for f in frames if f.mode != "idle" and f.usable]
+        if live:
+            filtered = filter_many([f.state.filter for f in live], np.stack([f.raw for f in live]),
+                                   [f.pose.stamp for f in live])
+            for f, kp in zip(live, filtered):
+                f.keypoints = kp
+        # the stillness gate decides the selection now; once a robot is tracked it only marks
+        # the still frames the wobble is measured on, after the feedback is out
+        waiting = [f for f in frames if f.mode != "idle" and f.state.tracker is None]
+        for f, still in zip(waiting, update_many([f.state.still for f in waiting],
+                                                 [f.keypoints if f.usable else None for f in waiting],
+                                                 [f.pose.stamp for f in waiting])):
+            f.still, f.gated = still, True
+        tracked = [f for f in frames if f.mode != "idle" and self._gate(f)]
+        if tracked:
+            updates = track_many([f.state.tracker for f in tracked], np.stack([f.keypoints for f in tracked]),
+                                 [f.pose.stamp for f in tracked])
+            for f, update in zip(tracked, updates):
+                f.update, f.phase, f.reps = update, update.phase, f.state.reps
+                # causally only the time since the last frame is known: half of it, as a whole rep uses
+                f.tolerance = 0.5 * update.dt * f.state.followed.reference.fps
+        return frames
+
+    def _after_round(self, frames: list[_Frame]) -> None:
+        """What a round's feedback did not wait for, in pose order: the stillness gate of the
+        tracked robots, the wobble and thresholds, the rep in progress and its verdict, enrolment."""
+        later = [f for f in frames if f.mode != "idle" and not f.gated]
+        for f, still in zip(later, update_many([f.state.still for f in later],
+                                               [f.keypoints if f.usable else None for f in later],
+                                               [f.pose.stamp for f in later])):
+            f.still = still
+        for f in frames:
+            if f.update is not None:
+                f.state.tracked(f.update, f.keypoints, f.still, self.params)
+            if f.expected is None or f.mode != f.state.mode:
+                continue
+            if f.mode == "exercise":
+                self._rep_so_far(f)
+            else:
+                self._enroll_frame(f)
+
     def _parse(self, robot: str, payload: Any, arrival: float) -> _Frame | None:
-        st = self.robots[robot]
+        """Validate one pose, scale it to the model's frame; the robot's arrival bookkeeping."""
+        st = self.robots.get(robot)
+        if st is None:  # no longer served here (another replica took it): not ours to answer
+            return None
         st.stats["poses_in"] += 1
-        pose = _fast_pose(payload)
-        if pose is None:  # not plainly valid: the contract's validator decides and says why
+        fast = _fast_pose(payload)
+        if fast is not None:
+            pose, kp = fast
+        else:  # not plainly valid: the contract's validator decides and says why
             try:
                 pose = Pose.from_dict(payload)
             except (MessageError, OverflowError) as exc:  # OverflowError: an integer beyond float range
                 st.stats["dropped"] += 1
                 logger.warning("%s: pose dropped (%s); %d dropped so far", robot, exc, st.stats["dropped"])
                 return None
-        kp = np.array(pose.keypoints, dtype=np.float64)
+            kp = np.array(pose.keypoints, dtype=np.float64)
         st.last_pose = (kp, pose.width, pose.height, arrival)
         if pose.width != self.params.width or pose.height != self.params.height:
             kp = kp.copy()
@@ -364,31 +503,26 @@ class FeedbackService:
         is_usable = usable(kp)
         if is_usable:
             st.last_seen, st.lost = arrival, False
-        if st.mode == "idle":
-            return _Frame(st, pose, kp)
-        if is_usable:
+        frame = _Frame(st, pose, kp, raw=kp, mode=st.mode, usable=is_usable)
+        if st.mode != "idle" and is_usable:
             st.recent_raw.append((kp, pose.stamp))
-        filtered = st.filter.update(kp, pose.stamp) if is_usable else kp
-        still = st.still.update(filtered if is_usable else None, pose.stamp)
-        if st.tracker is None and still:
+        return frame
+
+    def _gate(self, frame: _Frame) -> bool:
+        """The selection for a filtered pose past the stillness gate; True when it is to be tracked."""
+        st, filtered, pose = frame.state, frame.keypoints, frame.pose
+        if st.tracker is None and frame.still:
             self._select(st, pose.seq)
-        frame = _Frame(st, pose, filtered, raw=kp, mode=st.mode, reps=st.reps)
+        frame.reps = st.reps
         if st.tracker is None:  # not standing still yet: what it would follow now, no rep tracked
-            chosen = self.model.select(filtered[None], st.exercise, st.user or None) if is_usable else None
+            chosen = self.model.select(filtered[None], st.exercise, st.user or None) if frame.usable else None
             frame.expected = chosen.expected if chosen is not None else self.model.reference_poses(st.exercise)
-            return frame
+            return False
         # a snapshot: a later pose of the same batch may see another selection
         frame.expected, frame.user = st.followed.expected, st.selection.user
         frame.roll, frame.scale, frame.thresholds = st.roll, st.scale, st.thresholds
-        if is_usable:
-            frame.update = st.track(st.tracker, filtered, pose.stamp, still, self.params)
-            frame.phase = frame.update.phase
-            # causally only the time since the last frame is known: half of it, as a whole rep uses
-            frame.tolerance = 0.5 * frame.update.dt * st.followed.reference.fps
-        else:
-            frame.phase = st.tracker.phase
-        frame.reps = st.reps
-        return frame
+        frame.phase = st.tracker.phase
+        return frame.usable
 
     def _followed(self, exercise: str, user: str | None, expected: np.ndarray) -> Followed:
         """The prepared trajectory of ``(exercise, user)``, shared by robots; rebuilt when it changed."""
@@ -421,30 +555,38 @@ class FeedbackService:
             "learning_needed": bool(needed), "learning_rule": reason, "scale": round(st.scale, 4)})
 
     def _score(self, items: list[tuple]) -> None:
-        """Score a run of poses across robots in one batched distance computation, order kept."""
-        if not items:
-            return
-        frames = [f for f in (self._parse(r, p, t) for _, r, p, t in items) if f is not None]
-        active = [f for f in frames if f.expected is not None]
+        """Handle a run of poses round by round: each round tracked, scored in one batched
+        distance computation and its feedback published, then its bookkeeping; order kept."""
+        for one_round in self._rounds(items):
+            frames = self._parse_round(one_round)
+            self._publish_feedback([f for f in frames if f.expected is not None and f.mode == "exercise"])
+            self._after_round(frames)
+
+    def _publish_feedback(self, active: list[_Frame]) -> None:
+        """Score the frames of a round at their phases (within the timing tolerance) and publish."""
         if not active:
             return
         tol = np.maximum(self.params.timing_tolerance_steps, [f.tolerance for f in active])
         phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
         k, n = phases.shape
-        obs = np.stack([rescale(f.keypoints, f.scale) for f in active])
-        expected = np.stack([interpolate(f.expected, phases[:, i]) for i, f in enumerate(active)], axis=1)
+        obs = rescale(np.stack([f.keypoints for f in active]), np.array([f.scale for f in active]))
+        expected = np.empty((k, n, N_JOINTS, 2))
+        for rows in _same_trajectory(active):
+            expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
         roll = np.tile(np.array([f.roll for f in active]), k)
         errors = self.scorer(np.tile(obs, (k, 1, 1)), expected.reshape((-1,) + expected.shape[2:]), self.params,
                              roll=roll)
         errors = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
-        for f, e in zip(active, errors):
-            if f.mode != f.state.mode:
-                continue  # the enrolment ended earlier in this batch
-            red = red_joints(e, self.params, f.thresholds)
-            if f.mode == "exercise":
-                self._feedback(f, e, red)
-            else:
-                self._enroll_frame(f)
+        default = np.full(N_JOINTS, self.params.d_pose_px)
+        red = red_joints(errors, self.params, np.stack([default if f.thresholds is None else f.thresholds
+                                                        for f in active]))
+        present = ~np.isnan(errors)
+        count = present.sum(axis=1)
+        d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+        rounded = np.round(errors, 3).tolist()
+        for i, f in enumerate(active):
+            f.errors, f.red = errors[i], red[i]
+            self._feedback(f, errors[i], red[i], rounded[i], float(d[i]), bool(count[i] == N_JOINTS))
 
     def _debounced(self, st: RobotState, red: np.ndarray) -> np.ndarray:
         """Red on the tablet: over the joint's threshold in most of the last ``red_window`` frames.
@@ -464,32 +606,38 @@ class FeedbackService:
         votes = np.add.reduce(recent)  # counts (a sum of two bool arrays would be their "or")
         return votes >= min(len(recent), self.red_window // 2 + 1)
 
-    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray) -> None:
+    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray, rounded: list[float], d: float,
+                  complete: bool) -> None:
+        """Publish one pose's feedback (``rounded``: its errors to 3 decimals, ``d`` their mean,
+        ``complete``: every joint seen)."""
         st, u = f.state, f.update
         shown = self._debounced(st, red)
         n_steps = len(f.expected)
-        present = ~np.isnan(errors)
-        d = float(errors[present].mean()) if present.any() else 0.0
-        rounded = np.round(errors, 3).tolist()
         tempo = u.tempo if u is not None else 0.0
         message = {
             "seq": f.pose.seq, "frame": st.rep_frame if u is not None and u.in_rep else 0,
-            "joint_error_px": (rounded if present.all() else
-                               [None if math.isnan(e) else e for e in rounded]),
+            "joint_error_px": (rounded if complete else [None if math.isnan(e) else e for e in rounded]),
             "joint_red": shown.tolist(), "flagged": [JOINTS[j] for j in np.flatnonzero(shown)],
             "d_pose_px": round(d, 3), "rep": f.reps,
             "phase": round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
             "tempo": round(tempo, 4),
         }
-        self.bus.publish(self._keys[st.robot]["feedback"], message)
+        keys = self._keys.get(st.robot)
+        if keys is None:
+            return  # removed meanwhile
+        self.bus.publish(keys["feedback"], message)
         st.stats["feedback_out"] += 1
+
+    def _rep_so_far(self, f: _Frame) -> None:
+        """Keep a tracked frame for its rep; a rep it finishes gets its verdict (``rep_done``)."""
+        st, u = f.state, f.update
         if u is None:
             return
         st.rep_so_far(f.raw, f.pose.stamp, u)
         if u.finished and u.rep is not None:
             st.stats["reps"] = f.reps
             self._emit(st, "rep_done", {"rep": f.reps, "user": f.user, "exercise": st.exercise,
-                                        **st.rep_verdict(self.params, u.rep.tempo)})
+                                        **st.rep_verdict(self.params, u.rep.tempo, f.thresholds)})
             st.rep = []
 
     # ------------------------------------------------------------------ enrolment
@@ -540,7 +688,9 @@ class FeedbackService:
 
     # ------------------------------------------------------------------ control
     def _control(self, robot: str, payload: Any) -> dict[str, Any]:
-        st = self.robots[robot]
+        st = self.robots.get(robot)
+        if st is None:
+            return ControlReply(False, f"robot {robot!r} is not served by this replica").to_dict()
         st.stats["controls"] += 1
         try:
             req = ControlRequest.from_dict(payload)
@@ -592,9 +742,30 @@ class FeedbackService:
                     self._emit(st, "positioning", check_positioning(kp, width, height).to_dict())
 
     def _emit(self, st: RobotState, name: str, fields: dict[str, Any]) -> None:
-        self.bus.publish(self._keys[st.robot]["events"], Event(name, fields).to_dict())
+        keys = self._keys.get(st.robot)
+        if keys is None:
+            return  # removed meanwhile
+        self.bus.publish(keys["events"], Event(name, fields).to_dict())
         st.stats["events_out"] += 1
         logger.debug("%s: event %s", st.robot, name)
+
+
+def _withdraw(handle: Any) -> None:
+    """Undeclare a subscription, queryable or token; a closing transport may already have dropped it."""
+    withdraw = getattr(handle, "close", None) or getattr(handle, "undeclare", None)
+    if callable(withdraw):
+        try:
+            withdraw()
+        except Exception as exc:  # noqa: BLE001
+            logger.debug("undeclaring failed: %s", exc)
+
+
+def _same_trajectory(frames: list[_Frame]) -> list[list[int]]:
+    """Indices of the frames grouped by the trajectory they follow (the same array object)."""
+    groups: dict[int, list[int]] = {}
+    for i, f in enumerate(frames):
+        groups.setdefault(id(f.expected), []).append(i)
+    return list(groups.values())
 
 
 def check_robot_id(robot: str) -> str:

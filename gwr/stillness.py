@@ -29,17 +29,32 @@ def joint_speed(frames: np.ndarray, stamps: np.ndarray | None = None) -> float:
     only about 0.3σ to the slope over 6 frames.
     """
     frames = np.asarray(frames, dtype=np.float64)
-    present = frames[..., 2].min(axis=0) > 0 if frames.shape[-1] == 3 else np.ones(frames.shape[1], bool)
-    if len(frames) < 2 or not present.any():
+    if len(frames) < 2:
         return float("inf")
-    t = np.arange(len(frames), dtype=np.float64)
+    return float(joint_speeds(frames[None], None if stamps is None else np.asarray(stamps, dtype=np.float64)[None])[0])
+
+
+def joint_speeds(frames: np.ndarray, stamps: np.ndarray | None = None) -> np.ndarray:
+    """:func:`joint_speed` of each window (m, k + 1, 25, 2|3) stamped ``stamps`` (m, k + 1): (m,).
+
+    Row by row (each row's sums along its own last axis), so a window's speed does not depend
+    on the others'.
+    """
+    m, n = frames.shape[:2]
+    present = frames[..., 2].min(axis=1) > 0 if frames.shape[-1] == 3 else np.ones((m, frames.shape[2]), bool)
+    t = np.broadcast_to(np.arange(n, dtype=np.float64), (m, n))
     if stamps is not None:
-        s = np.asarray(stamps, dtype=np.float64) * REFERENCE_FPS
-        if s.shape == t.shape and np.all(np.isfinite(s)) and np.all(np.diff(s) > 0):
-            t = s
-    t = t - t.mean()
-    velocity = np.einsum("t,tjc->jc", t, frames[:, present, :2]) / (t @ t)
-    return float(np.linalg.norm(velocity, axis=1).mean())
+        s = stamps * REFERENCE_FPS
+        ok = np.isfinite(s).all(axis=1) & (np.diff(s, axis=1) > 0).all(axis=1)
+        t = np.where(ok[:, None], s, t)
+    t = t - t.mean(axis=1, keepdims=True)
+    xy = np.ascontiguousarray(frames[..., :2].transpose(0, 2, 3, 1))  # (m, 25, 2, k + 1)
+    velocity = (xy * t[:, None, None, :]).sum(axis=3) / (t * t).sum(axis=1)[:, None, None]
+    speed = np.sqrt((velocity * velocity).sum(axis=2))  # (m, 25)
+    count = present.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        mean = np.where(present, speed, 0.0).sum(axis=1) / count
+    return np.where(count > 0, mean, np.inf)
 
 
 def standing_pose(frames: np.ndarray) -> np.ndarray:
@@ -85,18 +100,37 @@ class StillnessGate:
 
     def update(self, keypoints: np.ndarray | None, stamp: float | None = None) -> bool:
         """Take the next frame (25, 2|3), None when unusable; True when the person stands still."""
+        return update_many([self], [keypoints], [stamp])[0]
+
+    def _take(self, keypoints: np.ndarray | None, stamp: float | None) -> bool:
+        """Add a frame; True when the window is full and its speed is to be measured."""
         if keypoints is None:
             self.reset()
             return False
         self._window.append(np.asarray(keypoints, dtype=np.float64))
         self._stamps.append(stamp)
-        if self.frames == 0:
-            return True
-        if len(self._window) <= self.frames:
-            return False
-        stamps = None if any(s is None for s in self._stamps) else np.array(self._stamps, dtype=np.float64)
-        self.speed = joint_speed(np.stack(self._window), stamps)
-        return self.speed < self.px_per_frame
+        return self.frames > 0 and len(self._window) > self.frames
+
+
+def update_many(gates: list[StillnessGate], keypoints: list[np.ndarray | None],
+                stamps: list[float | None]) -> list[bool]:
+    """Each gate's :meth:`StillnessGate.update` with its frame (distinct gates); the speeds of the
+    full windows measured at once, grouped by window length."""
+    full = [i for i, (g, k, s) in enumerate(zip(gates, keypoints, stamps)) if g._take(k, s)]
+    out = [g.frames == 0 and k is not None for g, k in zip(gates, keypoints)]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i in full:
+        groups.setdefault((gates[i].frames, gates[i]._window[0].shape[-1]), []).append(i)
+    for rows in groups.values():
+        frames = np.array([list(gates[i]._window) for i in rows])
+        stamped = [i for i in rows if None not in gates[i]._stamps]
+        t = np.array([list(gates[i]._stamps) if None not in gates[i]._stamps else [np.nan] * len(gates[i]._stamps)
+                      for i in rows], dtype=np.float64) if stamped else None
+        speeds = joint_speeds(frames, t)
+        for i, speed in zip(rows, speeds):
+            gates[i].speed = float(speed)
+            out[i] = gates[i].speed < gates[i].px_per_frame
+    return out
 
 
 def window_speeds(keypoints: np.ndarray, stamps: np.ndarray | None = None,

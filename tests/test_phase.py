@@ -14,7 +14,7 @@ import pytest
 from gwr.body25 import JOINTS
 from gwr.filters import OneEuroFilter
 from gwr.parts import PartObserver, part_displacement
-from gwr.phase import PhaseReference, PhaseTracker, align
+from gwr.phase import PhaseReference, PhaseTracker, align, track_many
 from gwr.subnode import SubnodeGWR
 from sim.avatars import make_avatar
 from sim.dataset import generate
@@ -139,3 +139,28 @@ def test_a_trajectory_too_short_or_a_bad_frame_rate_is_refused() -> None:
         PhaseReference(E[:1])
     with pytest.raises(ValueError, match="fps"):
         PhaseReference(E, fps=0.0)
+
+
+def test_trackers_stepped_together_give_the_same_bits_as_each_alone(model: SubnodeGWR) -> None:
+    """The service tracks one round of a batch (a frame of each robot) at once (track_many): each
+    robot's phases, beliefs and reps must be exactly what it gets tracked on its own, whatever
+    the others do (other bodies, errors, frame rates, the parent's or a user's trajectory)."""
+    cases = [(EXPERT, "correct", "three_reps", None), (NEW_BODY, "arms", "everything", "new"),
+             (EXPERT, "speed", "wobble", None), (NEW_BODY, "legs", "fps_10", "new"), (EXPERT, "correct", "fps_15", None)]
+    refs = {u: PhaseReference(model.reference_poses() if u is None else model.user_poses(u)) for u in (None, "new")}
+    perfs = [perform(body, ex, VARIANT[v], seed=i) for i, (body, ex, v, _) in enumerate(cases)]
+    alone = [PhaseTracker(refs[u], p.keypoints[0], 1.0) for p, (*_, u) in zip(perfs, cases)]
+    together = [PhaseTracker(refs[u], p.keypoints[0], 1.0) for p, (*_, u) in zip(perfs, cases)]
+    n = max(len(p.keypoints) for p in perfs)
+    reps = 0
+    for i in range(n):
+        rows = [j for j, p in enumerate(perfs) if i < len(p.keypoints)]  # performances end at different frames
+        updates = track_many([together[j] for j in rows], np.stack([perfs[j].keypoints[i] for j in rows]),
+                             [float(perfs[j].stamps[i]) for j in rows])
+        for j, u in zip(rows, updates):
+            own = alone[j].update(perfs[j].keypoints[i], float(perfs[j].stamps[i]))
+            assert (own.phase, own.in_rep, own.started, own.finished, own.reps, own.tempo) == \
+                (u.phase, u.in_rep, u.started, u.finished, u.reps, u.tempo), (cases[j], i)
+            assert np.array_equal(alone[j]._belief, together[j]._belief)
+            reps += u.finished
+    assert reps >= 8  # the reps were there to agree on

@@ -647,3 +647,49 @@ def test_poses_whose_stamps_do_not_advance_count_one_frame_of_the_trajectory_s_r
                                                "keypoints": np.asarray(kp).tolist()})
     (done,) = r1.named("rep_done")
     assert done["tempo"] == pytest.approx(1.0, abs=0.1) and done["flagged"] == []
+
+
+def test_robots_scored_in_one_batch_get_what_each_gets_alone(model_file: Path, clock: Clock) -> None:
+    """A batch of many robots' poses (filtered, gated, tracked and scored round by round, all at
+    once) gives every robot the feedback and rep verdicts it gets when its poses are handled
+    one at a time, alone: the same feedback and the same events, in order, to the bit."""
+    from gwr.store import load_model
+    from sim.lifelike import perform
+    perfs = [perform("01", "correct", "three_reps", seed=1), perform(OTHER, "arms", "everything", seed=2),
+             perform("01", "speed", "wobble", seed=3), perform("01", "legs", "fps_10", seed=4)]
+    robots = [f"b{i}" for i in range(len(perfs))]
+
+    def poses(j: int) -> list[dict[str, Any]]:
+        p = perfs[j]
+        return [{"seq": i, "stamp": float(s), "width": 480, "height": 320, "keypoints": k.tolist()}
+                for i, (k, s) in enumerate(zip(p.keypoints, p.stamps))]
+
+    def run(batched: bool) -> dict[str, list[tuple[str, dict[str, Any]]]]:
+        bus = InMemoryBus()
+        out: dict[str, list[tuple[str, dict[str, Any]]]] = {r: [] for r in robots}
+        for r in robots:
+            bus.subscribe(f"coach/{r}/*", lambda k, p, r=r: out[r].append((k.rsplit("/", 1)[1], p)))
+        svc = FeedbackService(bus, load_model(model_file), robots, clock=clock, threaded=False).start()
+        try:
+            for r in robots:
+                svc._control(r, {"cmd": "start"})
+            streams = [poses(j) for j in range(len(perfs))]
+            if batched:  # every robot's poses, interleaved, in one batch
+                items = [("pose", robots[j], streams[j][i], clock.now) for i in range(max(map(len, streams)))
+                         for j in range(len(perfs)) if i < len(streams[j])]
+                svc._process(items)
+            else:
+                for j, r in enumerate(robots):
+                    for payload in streams[j]:
+                        svc._process([("pose", r, payload, clock.now)])
+        finally:
+            svc.close()
+            bus.close()
+        return out
+
+    alone, together = run(False), run(True)
+    for r in robots:  # each kind in order (a batch parses all its poses before it publishes)
+        for kind in ("feedback", "events"):
+            assert [p for k, p in together[r] if k == kind] == [p for k, p in alone[r] if k == kind], (r, kind)
+    assert sum(p.get("event") == "rep_done" for r in robots for _, p in together[r]) >= 6
+    assert all(sum(kind == "feedback" for kind, _ in together[r]) > 0 for r in robots)

@@ -1,24 +1,41 @@
-"""``coach serve``: run the feedback service for a set of robots on Zenoh until SIGINT/SIGTERM."""
+"""``coach serve``: run the feedback service on Zenoh until SIGINT/SIGTERM.
+
+``--robots ID,...`` serves those robots; ``--robots auto`` serves, as one replica of several
+(:mod:`gwr.fleet`), every robot that publishes poses and that this replica owns. Replicas reach
+each other through zenoh routers: ``--connect ROUTER`` makes the session a zenoh *client* of the
+router (peers that meet only through a router do not see each other's liveliness tokens; clients
+do). A router that cannot be reached at start is a one-line error and exit status 2; one that
+goes away later is retried by zenoh, and the replica says so (and again when it is back).
+"""
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import os
 import signal
+import socket
 import sys
 import threading
 from pathlib import Path
 from types import FrameType
+from typing import Any
+
+import numpy as np
 
 from adapters.bus import ZenohBus
 from adapters.zenoh_config import default_config, exposure, load_config
 from controller.cli import UsageError
-from gwr.service import FeedbackService, check_robot_ids
+from gwr.fleet import Replica, model_identity
+from gwr.service import FeedbackService, check_robot_id, check_robot_ids
 from gwr.store import load_model
 from gwr.subnode import SubnodeGWR
 
 logger = logging.getLogger(__name__)
 
 TICK_PERIOD_S = 0.05  # the service's clock: person_lost within 50 ms, positioning at 2.5 Hz
+ROUTER_CHECK_S = 1.0  # how often a client checks that it still reaches a router
+ROUTER_RETRY_REPORT = 10  # while it does not, said every this many checks
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,28 +44,60 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "answer coach/<robot>/control and hold the coach/<robot>/service "
                                    "liveliness token, until SIGINT or SIGTERM.")
     p.add_argument("--model", required=True, type=Path, metavar="MODEL.npz", help="model from `coach train`")
-    p.add_argument("--robots", required=True, metavar="ID[,ID...]", help="comma-separated robot ids to serve")
+    p.add_argument("--robots", required=True, metavar="ID[,ID...]|auto",
+                   help="comma-separated robot ids to serve, or 'auto': every robot publishing poses, "
+                        "shared with the other 'auto' replicas (each robot served by one)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1 on a free port)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447")
+                   help="zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447; with "
+                        "--robots auto, a router this replica is a client of")
+    p.add_argument("--mode", choices=("peer", "client"),
+                   help="zenoh session mode (default: client with --robots auto and --connect, else peer)")
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="zenoh json5 config used as written (replaces --listen/--connect)")
+                   help="zenoh json5 config used as written (replaces --listen/--connect/--mode)")
+    p.add_argument("--replica-id", metavar="ID", help="this replica's name (default HOST-PID)")
     p.add_argument("--data-dir", type=Path, metavar="DIR",
-                   help="folder of user profiles (DIR/profiles/<user>.npz); default: profiles not kept")
+                   help="folder of user profiles (DIR/profiles/<user>.npz), shared by the replicas; "
+                        "default: profiles not kept")
     p.add_argument("--prefix", default="coach", help="key expression prefix (default coach)")
     p.set_defaults(func=run)
 
 
+def _config(args: argparse.Namespace, auto: bool) -> Any:
+    if args.zenoh_config:
+        if args.listen or args.connect or args.mode:
+            raise ValueError("--zenoh-config replaces --listen/--connect/--mode: give one or the other")
+        return load_config(args.zenoh_config)
+    mode = args.mode or ("client" if auto and args.connect else "peer")
+    if mode == "client":
+        if not args.connect:
+            raise ValueError("--mode client needs --connect ROUTER")
+        if args.listen:
+            raise ValueError("--listen: a zenoh client listens on nothing")
+        config = default_config(listen=[], connect=args.connect)
+        config.insert_json5("mode", json.dumps("client"))
+        return config
+    return default_config(listen=args.listen, connect=args.connect)
+
+
+def _format_version(path: Path) -> int | None:
+    """The model file's format version (its metadata), for the replicas' agreement."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return int(json.loads(npz["__meta__"].tobytes().decode("utf-8")).get("version"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
-    robots = check_robot_ids(args.robots)
-    if args.zenoh_config and (args.listen or args.connect):
-        raise ValueError("--zenoh-config replaces --listen/--connect: give one or the other")
+    auto = args.robots.strip() == "auto"
+    robots = [] if auto else check_robot_ids(args.robots)
+    replica_id = check_robot_id(args.replica_id or f"{socket.gethostname()}-{os.getpid()}".replace(".", "-"))
+    config = _config(args, auto)
     model = load_model(args.model)
     if not isinstance(model, SubnodeGWR):
         raise UsageError(f"{args.model}: a {type(model).__name__}, not a Subnode-GWR model")
-    config = (load_config(args.zenoh_config) if args.zenoh_config
-              else default_config(listen=args.listen, connect=args.connect))
     for risk in exposure(config):
         logger.warning("zenoh configuration: %s", risk)
 
@@ -59,16 +108,30 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    bus = ZenohBus(config)
+    bus = ZenohBus(config)  # an unreachable router: OSError, one line, exit 2
+    replica = None
     try:
-        service = FeedbackService(bus, model, robots, prefix=args.prefix, data_dir=args.data_dir).start()
+        service = FeedbackService(bus, model, robots, prefix=args.prefix, data_dir=args.data_dir,
+                                  own_intake=not auto).start()
+        if auto:
+            identity = model_identity(model, _format_version(args.model))
+            try:
+                replica = Replica(bus, service, replica_id, identity, prefix=args.prefix).start()
+            except ValueError:
+                service.close()
+                raise
         try:
             where = ", ".join(bus.locators()) if not args.zenoh_config else "the configured endpoints"
         except RuntimeError:
             where = "the configured endpoints"
-        print(f"serving {','.join(robots)} on {where}", flush=True)
-        while not stop.wait(TICK_PERIOD_S):
-            service.tick()
+        if auto:
+            print(f"replica {replica_id} serving robots (auto, model {identity['digest']}) on "
+                  f"{where or ', '.join(args.connect or [])}", flush=True)
+        else:
+            print(f"serving {','.join(robots)} on {where}", flush=True)
+        _serve(bus, service, stop, watch_router=_is_client(config))
+        if replica is not None:
+            replica.close()  # robots handed over first
         service.close()  # tokens withdrawn, queue drained, profiles flushed
     finally:
         bus.close()
@@ -76,3 +139,31 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
     print("stopped", file=sys.stderr, flush=True)
     return 0
+
+
+def _is_client(config: Any) -> bool:
+    try:
+        return json.loads(config.get_json("mode")) == "client"
+    except (ValueError, RuntimeError, Exception):  # noqa: BLE001 - zenoh.ZError for an unset mode
+        return False
+
+
+def _serve(bus: ZenohBus, service: FeedbackService, stop: threading.Event, *, watch_router: bool) -> None:
+    """Tick the service until ``stop``; a client says when it loses and regains its router."""
+    ticks_per_check = max(1, round(ROUTER_CHECK_S / TICK_PERIOD_S))
+    lost_checks, n = 0, 0
+    while not stop.wait(TICK_PERIOD_S):
+        service.tick()
+        n += 1
+        if not watch_router or n % ticks_per_check:
+            continue
+        if bus.routers() > 0:
+            if lost_checks:
+                print(f"router reachable again after {lost_checks * ROUTER_CHECK_S:.0f} s: serving",
+                      file=sys.stderr, flush=True)
+            lost_checks = 0
+            continue
+        if lost_checks % ROUTER_RETRY_REPORT == 0:  # at once, then every ROUTER_RETRY_REPORT checks
+            print(f"router unreachable{f' for {lost_checks * ROUTER_CHECK_S:.0f} s' if lost_checks else ''}: "
+                  "zenoh keeps retrying", file=sys.stderr, flush=True)
+        lost_checks += 1
