@@ -388,7 +388,7 @@ def main() -> int:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         model = save_model(train_model(generate("01", "correct"), params), Path(tmp) / "model.npz")
-        profile = profile_pose_path(model, min(args.robots, 300), 60)
+        profile = profile_pose_path(model, min(args.robots, 300), 130)  # the reps finish within it
         fleet_ids = [f"f{i:03d}" for i in range(args.robots)]
         service = Service(model, ["lat", *fleet_ids])
         echo = Service(None, ["lat"], echo=True)

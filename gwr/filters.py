@@ -134,9 +134,10 @@ def smooth_sequence(keypoints: np.ndarray, stamps: np.ndarray | None = None, *, 
     """A recording (n, 25, 3) filtered forwards and backwards (zero phase), missing joints kept."""
     kp = np.asarray(keypoints, dtype=np.float64)
     t = frame_times(stamps, len(kp), fps)
-    forward, backward = OneEuroFilter(params, fps), OneEuroFilter(params, fps)
-    fw = np.stack([forward.update(k, s) for k, s in zip(kp, t)]) if len(kp) else kp.copy()
-    bw = np.stack([backward.update(k, -s) for k, s in zip(kp[::-1], t[::-1])])[::-1] if len(kp) else kp.copy()
+    pair = [OneEuroFilter(params, fps), OneEuroFilter(params, fps)]  # forwards, backwards: one call a step
+    steps = [filter_many(pair, np.stack((kp[i], kp[-1 - i])), [t[i], -t[-1 - i]]) for i in range(len(kp))]
+    fw = np.stack([s[0] for s in steps]) if len(kp) else kp.copy()
+    bw = np.stack([s[1] for s in steps])[::-1] if len(kp) else kp.copy()
     out = kp.copy()
     out[..., :2] = 0.5 * (fw[..., :2] + bw[..., :2])
     return out

@@ -377,10 +377,10 @@ def refine(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarra
     kp = np.asarray(keypoints, dtype=np.float64)
     around = np.asarray(around, dtype=np.float64)
     observer = PartObserver(standing, scale, ref.part_range)
-    costs = np.full((len(kp), ref.n_states), np.inf)
-    for i, k in enumerate(kp):
-        idx = np.flatnonzero(np.abs(ref.states - around[i]) <= window_steps)
-        costs[i, idx] = ref.cost(*observer.displacement(k), idx)
+    # every frame at every state at once (each state's cost is what it is alone: gwr.phase_kernels),
+    # then only the window around the live phase kept
+    full = ref.costs(*displacements(kp, [observer] * len(kp))) if len(kp) else np.zeros((0, ref.n_states))
+    costs = np.where(np.abs(ref.states[None] - around[:, None]) <= window_steps, full, np.inf)
     first = np.flatnonzero(np.isfinite(costs[0]))
     return ref.states[_viterbi(ref, costs, np.asarray(stamps, dtype=np.float64), first)]
 
