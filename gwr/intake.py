@@ -1,0 +1,93 @@
+"""What arrives on the wire, checked: poses (a fast path for the plainly valid), robot ids, and the
+record of one pose on its way through a batch of the feedback service (:mod:`gwr.service`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import chain
+from typing import Any
+
+import numpy as np
+
+from gwr.body25 import N_JOINTS
+from gwr.live import RobotState
+from gwr.messages import MAX_DIMENSION, Pose, finite_number
+from gwr.phase import PhaseUpdate
+
+_NUMBER_TYPES = {int, float}
+
+
+def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
+    """A plainly valid pose and its keypoints (25, 3) checked in a few vectorised steps, else None.
+
+    Accepts a subset of what :meth:`Pose.from_dict` accepts (JSON ints and floats only, no
+    integral floats for the integers); anything else goes to it, for its verdict and message.
+    """
+    if type(data) is not dict:
+        return None
+    try:
+        seq, stamp, width, height, kps = (data["seq"], data["stamp"], data["width"], data["height"],
+                                          data["keypoints"])
+    except KeyError:
+        return None
+    if not (type(seq) is int and type(width) is int and type(height) is int
+            and type(stamp) in _NUMBER_TYPES and finite_number(stamp)
+            and 0 < width <= MAX_DIMENSION and 0 < height <= MAX_DIMENSION
+            and type(kps) is list and len(kps) == N_JOINTS and set(map(type, kps)) == _LIST
+            and set(map(type, chain.from_iterable(kps))) <= _NUMBER_TYPES):
+        return None
+    try:
+        arr = np.array(kps, dtype=np.float64)
+    except (ValueError, OverflowError):  # ragged
+        return None
+    if arr.shape != (N_JOINTS, 3):
+        return None
+    lo, hi = arr.min(axis=0).tolist(), arr.max(axis=0).tolist()
+    # written so that a NaN fails every comparison
+    if not (lo[0] >= -_LIMIT and lo[1] >= -_LIMIT and hi[0] <= _LIMIT and hi[1] <= _LIMIT
+            and lo[2] >= 0.0 and hi[2] <= 1.0):
+        return None
+    return Pose(seq=seq, stamp=float(stamp), width=width, height=height, keypoints=kps), arr
+
+
+_LIST = {list}
+_LIMIT = 10 * MAX_DIMENSION
+
+
+@dataclass
+class _Frame:
+    """One parsed pose on its way through a batch."""
+
+    state: RobotState
+    pose: Pose
+    keypoints: np.ndarray  # (25, 3) filtered, in the model's frame
+    raw: np.ndarray | None = None  # (25, 3) as received, in the model's frame (an enrolment records these)
+    mode: str = "idle"  # the robot's mode when the pose arrived
+    expected: np.ndarray | None = None  # trajectory followed (T, 25, 2); None: idle
+    phase: float = 0.0  # where along it this pose is
+    roll: float = 0.0
+    scale: float = 1.0
+    thresholds: np.ndarray | None = None
+    user: str | None = None  # whose subnodes are followed (None: the parent's)
+    update: PhaseUpdate | None = None  # None: nothing selected yet
+    reps: int = 0  # the robot's reps when this pose was tracked
+    tolerance: float = 0.0  # timing tolerance, trajectory steps (gwr.scoring.timing_tolerance)
+    usable: bool = False  # enough confident joints to follow
+    still: bool = False  # the stillness gate's verdict on it
+    gated: bool = False  # the gate took it before tracking (the robot was not tracked yet)
+    errors: np.ndarray | None = None  # (25,) its errors, once scored
+    red: np.ndarray | None = None  # (25,) its red joints, once scored
+
+
+def check_robot_id(robot: str) -> str:
+    """A robot id is one chunk of a key expression: ``coach/<robot>/pose``."""
+    if not isinstance(robot, str) or not robot or "/" in robot or any(c in robot for c in "*$?#"):
+        raise ValueError(f"robot id {robot!r} must be a non-empty key chunk without / * $ ? #")
+    return robot
+
+
+def check_robot_ids(text: str) -> list[str]:
+    """``"r1,r2"`` → ``["r1", "r2"]``; refuses an empty list or an id that is not a key chunk."""
+    robots = [check_robot_id(r.strip()) for r in text.split(",") if r.strip()]
+    if not robots:
+        raise ValueError("robots: give at least one robot id")
+    return robots

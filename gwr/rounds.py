@@ -1,0 +1,312 @@
+"""A batch of poses, round by round: filtered, gated, tracked, scored, published, and the reps and
+enrolments they complete (the feedback service's pose path, :mod:`gwr.service`).
+
+A round holds at most one pose per robot (the next of each); the robots of a round are
+independent, so each stage runs vectorised across them — the 1-euro filters, the stillness
+windows, the phase trackers, one batched distance computation — and a robot tracked alone or
+among 300 gets identical results. Each round's feedback is published before its bookkeeping
+(the wobble, the rep in progress and its verdict, enrolment).
+
+:class:`PoseRounds` is the service's pose path as a base class: it reads the service's
+``model``, ``params``, ``robots``, ``bus``, ``_keys``, ``profiles``, ``scorer``, ``red_window``
+and ``_trajectories``, and emits events through its ``_emit``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from gwr.body25 import JOINTS, N_JOINTS
+from gwr.feedback import red_joints, rescale
+from gwr.filters import filter_many
+from gwr.intake import _fast_pose, _Frame
+from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
+from gwr.messages import MessageError, Pose
+from gwr.phase import PhaseReference, interpolate, track_many
+from gwr.positioning import usable
+from gwr.scoring import candidate_phases, unlike_standing
+from gwr.stillness import update_many
+from gwr.subnode import learning_needed
+
+logger = logging.getLogger(__name__)
+
+ENROLL_TAIL_S = 0.4  # recorded after the enrolment rep ends, before it is learnt
+OWN_BODY_JOINT_FACTOR = 2.0  # a user on their own subnodes is learnt again when a joint is this × d_t,pose off
+Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
+
+
+class PoseRounds:
+    """The feedback service's pose path (module docstring)."""
+
+    def _rounds(self, items: list[tuple]) -> list[list[tuple]]:
+        """A run of poses split into rounds, a round holding at most one pose per robot (the next
+        pose of each): the robots of a round are independent, each robot's rounds in its order."""
+        rounds: list[list[tuple]] = []
+        seen: dict[str, int] = {}
+        for item in items:
+            k = seen.get(item[1], 0)
+            seen[item[1]] = k + 1
+            if k == len(rounds):
+                rounds.append([])
+            rounds[k].append(item)
+        return rounds
+
+    def _parse_round(self, items: list[tuple]) -> list[_Frame]:
+        """One pose per robot: parse each, then filter and track them all at once (what the
+        feedback needs; the rest waits for :meth:`_after_round`)."""
+        parsed = [self._parse(r, p, t) for _, r, p, t in items]
+        frames = [f for f in parsed if f is not None]
+        live = [f for f in frames if f.mode != "idle" and f.usable]
+        if live:
+            filtered = filter_many([f.state.filter for f in live], np.stack([f.raw for f in live]),
+                                   [f.pose.stamp for f in live])
+            for f, kp in zip(live, filtered):
+                f.keypoints = kp
+        # the stillness gate decides the selection now; once a robot is tracked it only marks
+        # the still frames the wobble is measured on, after the feedback is out
+        waiting = [f for f in frames if f.mode != "idle" and f.state.tracker is None]
+        for f, still in zip(waiting, update_many([f.state.still for f in waiting],
+                                                 [f.keypoints if f.usable else None for f in waiting],
+                                                 [f.pose.stamp for f in waiting])):
+            f.still, f.gated = still, True
+        tracked = [f for f in frames if f.mode != "idle" and self._gate(f)]
+        if tracked:
+            updates = track_many([f.state.tracker for f in tracked], np.stack([f.keypoints for f in tracked]),
+                                 [f.pose.stamp for f in tracked])
+            for f, update in zip(tracked, updates):
+                f.update, f.phase, f.reps = update, update.phase, f.state.reps
+                # causally only the time since the last frame is known: half of it, as a whole rep uses
+                f.tolerance = 0.5 * update.dt * f.state.followed.reference.fps
+        return frames
+
+    def _after_round(self, frames: list[_Frame]) -> None:
+        """What a round's feedback did not wait for, in pose order: the stillness gate of the
+        tracked robots, the wobble and thresholds, the rep in progress and its verdict, enrolment."""
+        later = [f for f in frames if f.mode != "idle" and not f.gated]
+        for f, still in zip(later, update_many([f.state.still for f in later],
+                                               [f.keypoints if f.usable else None for f in later],
+                                               [f.pose.stamp for f in later])):
+            f.still = still
+        for f in frames:
+            if f.update is not None:
+                f.state.tracked(f.update, f.keypoints, f.still, self.params)
+            if f.expected is None or f.mode != f.state.mode:
+                continue
+            if f.mode == "exercise":
+                self._rep_so_far(f)
+            else:
+                self._enroll_frame(f)
+
+    def _parse(self, robot: str, payload: Any, arrival: float) -> _Frame | None:
+        """Validate one pose, scale it to the model's frame; the robot's arrival bookkeeping."""
+        st = self.robots.get(robot)
+        if st is None:  # no longer served here (another replica took it): not ours to answer
+            return None
+        st.stats["poses_in"] += 1
+        fast = _fast_pose(payload)
+        if fast is not None:
+            pose, kp = fast
+        else:  # not plainly valid: the contract's validator decides and says why
+            try:
+                pose = Pose.from_dict(payload)
+            except (MessageError, OverflowError) as exc:  # OverflowError: an integer beyond float range
+                st.stats["dropped"] += 1
+                logger.warning("%s: pose dropped (%s); %d dropped so far", robot, exc, st.stats["dropped"])
+                return None
+            kp = np.array(pose.keypoints, dtype=np.float64)
+        st.last_pose = (kp, pose.width, pose.height, arrival)
+        if pose.width != self.params.width or pose.height != self.params.height:
+            kp = kp.copy()
+            kp[:, 0] *= self.params.width / pose.width
+            kp[:, 1] *= self.params.height / pose.height
+        is_usable = usable(kp)
+        if is_usable:
+            st.last_seen, st.lost = arrival, False
+        frame = _Frame(st, pose, kp, raw=kp, mode=st.mode, usable=is_usable)
+        if st.mode != "idle" and is_usable:
+            st.recent_raw.append((kp, pose.stamp))
+        return frame
+
+    def _gate(self, frame: _Frame) -> bool:
+        """The selection for a filtered pose past the stillness gate; True when it is to be tracked."""
+        st, filtered, pose = frame.state, frame.keypoints, frame.pose
+        if st.tracker is None and frame.still:
+            self._select(st, pose.seq)
+        frame.reps = st.reps
+        if st.tracker is None:  # not standing still yet: what it would follow now, no rep tracked
+            chosen = self.model.select(filtered[None], st.exercise, st.user or None) if frame.usable else None
+            frame.expected = chosen.expected if chosen is not None else self.model.reference_poses(st.exercise)
+            return False
+        # a snapshot: a later pose of the same batch may see another selection
+        frame.expected, frame.user = st.followed.expected, st.selection.user
+        frame.roll, frame.scale, frame.thresholds = st.roll, st.scale, st.thresholds
+        frame.phase = st.tracker.phase
+        return frame.usable
+
+    def _followed(self, exercise: str, user: str | None, expected: np.ndarray) -> Followed:
+        """The prepared trajectory of ``(exercise, user)``, shared by robots; rebuilt when it changed."""
+        cached = self._trajectories.get((exercise, user))
+        if cached is None or cached.expected.shape != expected.shape or not np.array_equal(cached.expected, expected):
+            cached = Followed(expected, PhaseReference(expected, fps=self.model.exercise_fps(exercise)))
+            self._trajectories[(exercise, user)] = cached
+        return cached
+
+    def _select(self, st: RobotState, seq: int) -> None:
+        """Algorithm 2 lines 1-2 once the person stands still; the phase tracker follows the choice."""
+        window = st.still.window
+        parent_first = self.model.reference_poses(st.exercise)[0]
+        far = float(unlike_standing(window[-1:], parent_first, self.params)[0])
+        if far > STANDING_PLAUSIBLE_PX:  # still, but not standing (the bottom of a squat)
+            logger.debug("%s: still %.1f px from standing: not a standing pose", st.robot, far)
+            return
+        st.still.reset()  # after a person_lost, they must stand still again
+        chosen = self.model.select(window, st.exercise, st.user or None)
+        st.begin(chosen, self._followed(st.exercise, chosen.user, chosen.expected), window, self.params)
+        own = bool(st.user) and chosen.user == st.user  # their body may have changed: a wider margin
+        needed, reason = learning_needed(chosen, self.params, self.model.learning_trigger,
+                                         joint_px=OWN_BODY_JOINT_FACTOR * self.params.d_pose_px if own else None)
+        logger.info("%s: following %s for %s (%s)", st.robot, chosen.user or "the parent trajectory",
+                    st.exercise, reason)
+        self._emit(st, "selected", {
+            "user": st.user or None, "followed": chosen.user, "exercise": st.exercise, "mode": st.mode,
+            "seq": seq, "first_frame_d_pose_px": round(chosen.d_pose_px, 3),
+            "max_joint_px": round(chosen.max_joint_px, 3) if math.isfinite(chosen.max_joint_px) else None,
+            "learning_needed": bool(needed), "learning_rule": reason, "scale": round(st.scale, 4)})
+
+    def _score(self, items: list[tuple]) -> None:
+        """Handle a run of poses round by round: each round tracked, scored in one batched
+        distance computation and its feedback published, then its bookkeeping; order kept."""
+        for one_round in self._rounds(items):
+            frames = self._parse_round(one_round)
+            self._publish_feedback([f for f in frames if f.expected is not None and f.mode == "exercise"])
+            self._after_round(frames)
+
+    def _publish_feedback(self, active: list[_Frame]) -> None:
+        """Score the frames of a round at their phases (within the timing tolerance) and publish."""
+        if not active:
+            return
+        tol = np.maximum(self.params.timing_tolerance_steps, [f.tolerance for f in active])
+        phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
+        k, n = phases.shape
+        obs = rescale(np.stack([f.keypoints for f in active]), np.array([f.scale for f in active]))
+        expected = np.empty((k, n, N_JOINTS, 2))
+        for rows in _same_trajectory(active):
+            expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
+        roll = np.tile(np.array([f.roll for f in active]), k)
+        errors = self.scorer(np.tile(obs, (k, 1, 1)), expected.reshape((-1,) + expected.shape[2:]), self.params,
+                             roll=roll)
+        errors = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+        default = np.full(N_JOINTS, self.params.d_pose_px)
+        red = red_joints(errors, self.params, np.stack([default if f.thresholds is None else f.thresholds
+                                                        for f in active]))
+        present = ~np.isnan(errors)
+        count = present.sum(axis=1)
+        d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+        rounded = np.round(errors, 3).tolist()
+        for i, f in enumerate(active):
+            f.errors, f.red = errors[i], red[i]
+            self._feedback(f, errors[i], red[i], rounded[i], float(d[i]), bool(count[i] == N_JOINTS))
+
+    def _debounced(self, st: RobotState, red: np.ndarray) -> np.ndarray:
+        """Red on the tablet: over the joint's threshold in most of the last ``red_window`` frames.
+
+        One frame of keypoint jitter past the threshold would otherwise make joints flicker red;
+        the majority vote costs one frame (33 ms at 30 fps) before a real error shows. The rep
+        summaries use every frame's own verdict.
+        """
+        if self.red_window <= 1:
+            return red
+        recent = st.recent_red
+        recent.append(red)
+        if len(recent) > self.red_window:
+            recent.popleft()
+        if len(recent) == 1:
+            return red
+        votes = np.add.reduce(recent)  # counts (a sum of two bool arrays would be their "or")
+        return votes >= min(len(recent), self.red_window // 2 + 1)
+
+    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray, rounded: list[float], d: float,
+                  complete: bool) -> None:
+        """Publish one pose's feedback (``rounded``: its errors to 3 decimals, ``d`` their mean,
+        ``complete``: every joint seen)."""
+        st, u = f.state, f.update
+        shown = self._debounced(st, red)
+        n_steps = len(f.expected)
+        tempo = u.tempo if u is not None else 0.0
+        message = {
+            "seq": f.pose.seq, "frame": st.rep_frame if u is not None and u.in_rep else 0,
+            "joint_error_px": (rounded if complete else [None if math.isnan(e) else e for e in rounded]),
+            "joint_red": shown.tolist(), "flagged": [JOINTS[j] for j in np.flatnonzero(shown)],
+            "d_pose_px": round(d, 3), "rep": f.reps,
+            "phase": round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
+            "tempo": round(tempo, 4),
+        }
+        keys = self._keys.get(st.robot)
+        if keys is None:
+            return  # removed meanwhile
+        self.bus.publish(keys["feedback"], message)
+        st.stats["feedback_out"] += 1
+
+    def _rep_so_far(self, f: _Frame) -> None:
+        """Keep a tracked frame for its rep; a rep it finishes gets its verdict (``rep_done``)."""
+        st, u = f.state, f.update
+        if u is None:
+            return
+        st.rep_so_far(f.raw, f.pose.stamp, u)
+        if u.finished and u.rep is not None:
+            st.stats["reps"] = f.reps
+            self._emit(st, "rep_done", {"rep": f.reps, "user": f.user, "exercise": st.exercise,
+                                        **st.rep_verdict(self.params, u.rep.tempo, f.thresholds)})
+            st.rep = []
+
+    # ------------------------------------------------------------------ enrolment
+    def _enroll_frame(self, f: _Frame) -> None:
+        st, u = f.state, f.update
+        if st.tracker is None:
+            return  # not standing still yet: walking into place is no part of the baseline
+        if not st.enroll_frames:  # the still frames the standing pose was taken from come first
+            for raw, stamp in list(st.recent_raw)[:-1]:
+                st.enroll_frames.append(raw)
+                st.enroll_stamps.append(stamp)
+        st.enroll_frames.append(f.raw)
+        st.enroll_stamps.append(f.pose.stamp)
+        if u is not None and u.finished and st.enroll_until is None:
+            # a little standing after the rep, so that the baseline's own alignment sees it end
+            st.enroll_until = u.clock + ENROLL_TAIL_S
+        if st.enroll_until is None or u is None or u.clock < st.enroll_until:
+            return
+        st.enroll_until = None
+        if len(st.enroll_frames) >= ENROLL_BUFFER_FRAMES:
+            logger.warning("%s: enrolment recording too long; waiting for the next rep", st.robot)
+            st.forget_person()
+            return
+        frames, stamps = np.array(st.enroll_frames), np.array(st.enroll_stamps)
+        try:
+            result = self.model.learn_user(st.user, frames, st.exercise, stamps=stamps, force=True)
+        except ValueError as exc:  # no complete rep in what was recorded: record the next one
+            logger.warning("%s: enrolment of %s not learnt from %d frames (%s); waiting for the next rep",
+                           st.robot, st.user, len(frames), exc)
+            st.enroll_frames.clear()
+            st.enroll_stamps.clear()
+            return
+        self._trajectories.pop((st.exercise, st.user), None)
+        self.profiles.record(st.user, {
+            "event": "enrolled", "exercise": st.exercise, "triggered": result.triggered,
+            "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3), "frames": int(len(frames))})
+        saved = self.profiles.save(st.user)
+        self._emit(st, "enrollment_done", {
+            "user": st.user, "exercise": st.exercise, "triggered": result.triggered,
+            "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3), "profile_saved": saved})
+        st.reset("idle", st.user, st.exercise)
+
+
+def _same_trajectory(frames: list[_Frame]) -> list[list[int]]:
+    """Indices of the frames grouped by the trajectory they follow (the same array object)."""
+    groups: dict[int, list[int]] = {}
+    for i, f in enumerate(frames):
+        groups.setdefault(id(f.expected), []).append(i)
+    return list(groups.values())
