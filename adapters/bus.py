@@ -1,10 +1,10 @@
-"""The message bus of the wire contract (DESIGN.md): JSON puts, a control queryable, liveliness.
+"""The message bus of the wire contract (docs/wire-contract.md): JSON puts, a control queryable, liveliness.
 
-``Bus`` holds everything both backends share: the JSON codec, dropping and counting payloads that
-are not JSON objects, error replies for bad requests and failing handlers, and handing callbacks
-from transport threads to the owner's asyncio loop. A backend only supplies byte-level primitives:
-``ZenohBus`` on an eclipse-zenoh 1.x session; ``adapters.memory_bus.InMemoryBus`` on an in-process
-hub, for unit tests.
+``Bus`` holds everything both backends share: the JSON codec (:mod:`adapters.codec`), dropping and
+counting payloads that are not JSON objects, error replies for bad requests and failing handlers,
+and handing callbacks from transport threads to the owner's asyncio loop. A backend only supplies
+byte-level primitives: ``adapters.zenoh_bus.ZenohBus`` on an eclipse-zenoh 1.x session;
+``adapters.memory_bus.InMemoryBus`` on an in-process hub, for unit tests.
 
 Threads. Without ``loop=`` a callback runs on the transport thread that received the data (for
 ``InMemoryBus``: the publisher's thread). With ``loop=`` it runs on that loop; arrivals are queued
@@ -20,21 +20,18 @@ run the handler); ``await bus.query(...)`` there instead.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import threading
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from adapters.zenoh_config import bound_locators, default_config, one_line_error
+from adapters.codec import Payload, decode, encode
 
 logger = logging.getLogger(__name__)
 
-Payload = dict[str, Any]
 Callback = Callable[[str, Payload], None]
 BatchCallback = Callable[[list[tuple[str, Payload]]], None]
 Handler = Callable[[str, Payload], Payload]
@@ -46,7 +43,6 @@ RawQuery = Callable[[str, "bytes | None", Respond], None]
 RawReply = Callable[["bytes | None", "str | None"], None]
 Undeclare = Callable[[], None]
 
-JSON_ENCODING = "application/json"
 QUERY_GRACE_S = 1.0  # waited beyond a query's timeout for the transport to report it finished
 _DROP_LOG_FIRST = 10  # drops logged one by one, then every _DROP_LOG_EVERY-th
 _DROP_LOG_EVERY = 1000
@@ -54,66 +50,6 @@ _DROP_LOG_EVERY = 1000
 
 class BusClosed(RuntimeError):
     """An operation on a bus that was closed."""
-
-
-def encode(payload: Payload) -> bytes:
-    """Strict JSON (no NaN), UTF-8, compact; a payload that is not JSON-ready raises ValueError.
-
-    orjson when it can say for sure: it writes NaN as ``null`` rather than refusing it, so a
-    payload whose orjson text holds a ``null`` (a None, or a NaN) is written again by the
-    standard library, which refuses NaN; so is anything orjson does not take (a non-string key,
-    an integer beyond 64 bits, a float subclass).
-    """
-    if not isinstance(payload, dict):
-        raise ValueError(f"payload must be a dict, got {type(payload).__name__}")
-    if _dumps is not None:
-        try:
-            data = _dumps(payload)
-        except TypeError:
-            data = None
-        if data is not None and b"null" not in data:
-            return data
-    try:
-        text = json.dumps(payload, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"payload is not JSON-ready: {exc}") from None
-    return text.encode("utf-8")
-
-
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
-try:
-    import orjson
-
-    _dumps: Callable[[Any], bytes] | None = orjson.dumps
-
-    def _loads(data: bytes) -> Any:
-        try:
-            return orjson.loads(data)
-        except orjson.JSONDecodeError as exc:  # a ValueError; keep the message to one line
-            raise ValueError(str(exc).splitlines()[0]) from None
-except ImportError:  # pragma: no cover - orjson is a dependency; the standard library still works
-    _dumps = None
-
-    def _loads(data: bytes) -> Any:
-        return json.loads(data, parse_constant=_reject_constant)
-
-
-def decode(data: bytes) -> Payload:
-    """The JSON object in ``data``; anything else (bad UTF-8, bad JSON, NaN, a list) raises ValueError.
-
-    orjson when installed (strict JSON too: no NaN, integers within 64 bits, nesting within
-    1024), several times faster on the 3,000 poses a second a fleet sends.
-    """
-    try:
-        value = _loads(data)
-    except RecursionError:
-        raise ValueError("JSON nested too deeply") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"expected a JSON object, got {type(value).__name__}")
-    return value
 
 
 def check_key(key_expr: str) -> str:
@@ -479,109 +415,3 @@ def _running_loop() -> asyncio.AbstractEventLoop | None:
         return asyncio.get_running_loop()
     except RuntimeError:
         return None
-
-
-class ZenohBus(Bus):
-    """``Bus`` on one zenoh session; ``config`` defaults to ``default_config()`` (loopback peer).
-
-    Congestion: puts on keys whose last chunk is in ``blocking_kinds`` (default: ``events``) wait
-    for room in a full transmit queue; all others (poses, feedback) are dropped there, as fresh
-    frames matter more than stale ones.
-    """
-
-    def __init__(self, config: zenoh.Config | None = None, *,
-                 loop: asyncio.AbstractEventLoop | None = None,
-                 blocking_kinds: tuple[str, ...] = ("events", "feedback")) -> None:
-        super().__init__(loop=loop)
-        try:
-            self._session = zenoh.open(config if config is not None else default_config())
-        except zenoh.ZError as exc:  # e.g. "Unable to connect": one line for the CLI, no traceback
-            raise OSError(f"zenoh: {one_line_error(exc)}") from None
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._blocking_kinds = frozenset(blocking_kinds)
-
-    @property
-    def session(self) -> zenoh.Session:
-        """The zenoh session, for what the bus does not wrap (admin space, raw puts in tests)."""
-        return self._session
-
-    def locators(self) -> list[str]:
-        """Where this session listens (actual ports); needs the admin space, as in default_config."""
-        return bound_locators(self._session)
-
-    def routers(self) -> int:
-        """How many zenoh routers this session is connected to now (a client's link to the network)."""
-        return len(list(self._session.info.routers_zid()))
-
-    def _put(self, key: str, data: bytes) -> None:
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            with self._lock:
-                publisher = self._publishers.get(key)
-                if publisher is None:
-                    block = key.rsplit("/", 1)[-1] in self._blocking_kinds
-                    publisher = self._session.declare_publisher(
-                        key, encoding=JSON_ENCODING,
-                        congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
-                    self._publishers[key] = publisher
-        try:
-            publisher.put(data)
-        except zenoh.ZError:
-            self._check_open()  # closed by another thread meanwhile: say so plainly
-            raise
-
-    def _subscribe_raw(self, key_expr: str, on_sample: RawSample) -> Undeclare:
-        def on_zenoh_sample(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.PUT:
-                on_sample(str(sample.key_expr), sample.payload.to_bytes())
-        return self._session.declare_subscriber(key_expr, on_zenoh_sample).undeclare
-
-    def _queryable_raw(self, key_expr: str, on_query: RawQuery) -> Undeclare:
-        def on_zenoh_query(query: zenoh.Query) -> None:
-            key = reply_key(key_expr, str(query.key_expr))
-
-            def respond(body: bytes | None) -> None:
-                try:
-                    if body is not None:
-                        query.reply(key, body, encoding=JSON_ENCODING)
-                except zenoh.ZError as exc:  # the querier gave up, or the session closed
-                    logger.debug("bus: reply on %s not sent: %s", key, exc)
-                finally:
-                    query.drop()  # finalises the query now rather than at garbage collection
-
-            payload = query.payload
-            on_query(key, None if payload is None else payload.to_bytes(), respond)
-        return self._session.declare_queryable(key_expr, on_zenoh_query).undeclare
-
-    def _get_raw(self, key: str, data: bytes, timeout: float, on_reply: RawReply,
-                 on_done: Callable[[], None]) -> None:
-        def on_zenoh_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                on_reply(reply.ok.payload.to_bytes(), None)
-            else:
-                on_reply(None, reply.err.payload.to_bytes().decode("utf-8", "replace"))
-        self._session.get(key, zenoh.handlers.Callback(on_zenoh_reply, on_done), payload=data,
-                          encoding=JSON_ENCODING, timeout=timeout, target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE)
-
-    def _token_raw(self, key: str) -> Undeclare:
-        return self._session.liveliness().declare_token(key).undeclare
-
-    def _watch_raw(self, key_expr: str, on_change: Callable[[str, bool], None]) -> Undeclare:
-        def on_zenoh_sample(sample: zenoh.Sample) -> None:
-            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-        return self._session.liveliness().declare_subscriber(key_expr, on_zenoh_sample,
-                                                              history=True).undeclare
-
-    def _close_transport(self) -> None:
-        with self._lock:
-            self._publishers = {}  # session.close undeclares them; undeclaring one here would
-            # raise "Already borrowed" if another thread were inside its put
-        for attempt in range(3):
-            try:
-                self._session.close()
-                return
-            except RuntimeError:  # "Already borrowed": a callback still inside the session
-                if attempt == 2:
-                    raise
-                time.sleep(0.01)

@@ -32,14 +32,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from adapters.bus import ZenohBus
 from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot
 from adapters.tablet import TabletServer
+from adapters.zenoh_bus import ZenohBus
 from behaviours.schema import Behaviour
 from controller.liveview import LiveView
-from controller.report import write_report
 from controller.records import SessionRecord
+from controller.report import write_report
 from controller.session import CoachSession
 from controller.userdata import save_history
 from gwr.messages import key

@@ -26,10 +26,10 @@ from contextlib import AsyncExitStack
 from pathlib import Path
 from typing import Any
 
-from adapters.bus import ZenohBus
 from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot
 from adapters.tablet import TabletServer
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config
 from behaviours.schema import Behaviour
 from controller.host import (

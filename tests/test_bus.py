@@ -17,8 +17,9 @@ from collections.abc import Callable
 import pytest
 import zenoh
 
-from adapters.bus import Bus, BusClosed, ZenohBus
+from adapters.bus import Bus, BusClosed
 from adapters.memory_bus import InMemoryBus, InMemoryHub
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config, load_config
 from gwr.body25 import N_JOINTS
 from gwr.messages import ControlRequest, key

@@ -24,9 +24,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from adapters.bus import Bus, ZenohBus
+from adapters.bus import Bus
 from adapters.memory_bus import InMemoryBus
 from adapters.tablet import TabletServer
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import (
     bound_locators,
     default_config,

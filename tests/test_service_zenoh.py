@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from adapters.bus import ZenohBus
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config
 from controller.commands.train import train_model
 from gwr.params import GWRParams

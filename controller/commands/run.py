@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from adapters.bus import ZenohBus
 from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot, redact_url
 from adapters.naoqi_camera import parse_resolution
@@ -35,6 +34,7 @@ from adapters.netaddr import HEAD_TABLET_HOST
 from adapters.openpose import read_sequence
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotConnectionError, RobotError
 from adapters.tablet import TabletServer
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config
 from behaviours.loader import load_behaviour
 from behaviours.schema import Behaviour

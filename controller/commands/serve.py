@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from adapters.bus import ZenohBus
+from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config, exposure, load_config
 from controller.cli import UsageError
 from gwr.fleet import Replica, model_identity

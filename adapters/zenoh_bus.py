@@ -1,0 +1,125 @@
+"""``Bus`` on an eclipse-zenoh 1.x session: the byte-level primitives :class:`adapters.bus.Bus` asks for.
+
+Congestion: puts on keys whose last chunk is in ``blocking_kinds`` (default: ``events`` and
+``feedback``) wait for room in a full transmit queue, since a lost verdict or event would be
+missed by the session; all others (poses) are dropped there, as fresh frames matter more than
+stale ones.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from adapters.bus import Bus, RawQuery, RawReply, RawSample, Undeclare, reply_key
+from adapters.codec import JSON_ENCODING
+from adapters.zenoh_config import bound_locators, default_config, one_line_error
+
+logger = logging.getLogger(__name__)
+
+
+class ZenohBus(Bus):
+    """``Bus`` on one zenoh session; ``config`` defaults to ``default_config()`` (loopback peer)."""
+
+    def __init__(self, config: zenoh.Config | None = None, *,
+                 loop: asyncio.AbstractEventLoop | None = None,
+                 blocking_kinds: tuple[str, ...] = ("events", "feedback")) -> None:
+        super().__init__(loop=loop)
+        try:
+            self._session = zenoh.open(config if config is not None else default_config())
+        except zenoh.ZError as exc:  # e.g. "Unable to connect": one line for the CLI, no traceback
+            raise OSError(f"zenoh: {one_line_error(exc)}") from None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._blocking_kinds = frozenset(blocking_kinds)
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The zenoh session, for what the bus does not wrap (admin space, raw puts in tests)."""
+        return self._session
+
+    def locators(self) -> list[str]:
+        """Where this session listens (actual ports); needs the admin space, as in default_config."""
+        return bound_locators(self._session)
+
+    def routers(self) -> int:
+        """How many zenoh routers this session is connected to now (a client's link to the network)."""
+        return len(list(self._session.info.routers_zid()))
+
+    def _put(self, key: str, data: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            with self._lock:
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    block = key.rsplit("/", 1)[-1] in self._blocking_kinds
+                    publisher = self._session.declare_publisher(
+                        key, encoding=JSON_ENCODING,
+                        congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
+                    self._publishers[key] = publisher
+        try:
+            publisher.put(data)
+        except zenoh.ZError:
+            self._check_open()  # closed by another thread meanwhile: say so plainly
+            raise
+
+    def _subscribe_raw(self, key_expr: str, on_sample: RawSample) -> Undeclare:
+        def on_zenoh_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                on_sample(str(sample.key_expr), sample.payload.to_bytes())
+        return self._session.declare_subscriber(key_expr, on_zenoh_sample).undeclare
+
+    def _queryable_raw(self, key_expr: str, on_query: RawQuery) -> Undeclare:
+        def on_zenoh_query(query: zenoh.Query) -> None:
+            key = reply_key(key_expr, str(query.key_expr))
+
+            def respond(body: bytes | None) -> None:
+                try:
+                    if body is not None:
+                        query.reply(key, body, encoding=JSON_ENCODING)
+                except zenoh.ZError as exc:  # the querier gave up, or the session closed
+                    logger.debug("bus: reply on %s not sent: %s", key, exc)
+                finally:
+                    query.drop()  # finalises the query now rather than at garbage collection
+
+            payload = query.payload
+            on_query(key, None if payload is None else payload.to_bytes(), respond)
+        return self._session.declare_queryable(key_expr, on_zenoh_query).undeclare
+
+    def _get_raw(self, key: str, data: bytes, timeout: float, on_reply: RawReply,
+                 on_done: Callable[[], None]) -> None:
+        def on_zenoh_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                on_reply(reply.ok.payload.to_bytes(), None)
+            else:
+                on_reply(None, reply.err.payload.to_bytes().decode("utf-8", "replace"))
+        self._session.get(key, zenoh.handlers.Callback(on_zenoh_reply, on_done), payload=data,
+                          encoding=JSON_ENCODING, timeout=timeout, target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE)
+
+    def _token_raw(self, key: str) -> Undeclare:
+        return self._session.liveliness().declare_token(key).undeclare
+
+    def _watch_raw(self, key_expr: str, on_change: Callable[[str, bool], None]) -> Undeclare:
+        def on_zenoh_sample(sample: zenoh.Sample) -> None:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        return self._session.liveliness().declare_subscriber(key_expr, on_zenoh_sample,
+                                                              history=True).undeclare
+
+    def _close_transport(self) -> None:
+        with self._lock:
+            self._publishers = {}  # session.close undeclares them; undeclaring one here would
+            # raise "Already borrowed" if another thread were inside its put
+        for attempt in range(3):
+            try:
+                self._session.close()
+                return
+            except RuntimeError:  # "Already borrowed": a callback still inside the session
+                if attempt == 2:
+                    raise
+                time.sleep(0.01)
+
+
+__all__ = ["ZenohBus"]
