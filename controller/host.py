@@ -2,9 +2,8 @@
 build the same way, so that each command only says what differs (where the robot and the poses
 come from).
 
-- :class:`StopSignals`: SIGINT/SIGTERM end the session as a head touch does (farewell, tablet hidden,
-  the robot's settings restored, report written); a second signal, or a session that has not ended
-  ``STOP_GRACE_S`` after the first, cancels what is left (the cleanup still runs).
+- :class:`~controller.lifecycle.StopSignals` (SIGINT/SIGTERM end the session as a head touch does)
+  and :func:`~controller.lifecycle.tick_forever`, shared with ``coach serve``;
 - :class:`InProcessService` and :class:`ServiceProcess`: the feedback service hosted in this process
   on its own Zenoh session (ticked by :func:`tick_forever`), or as a ``coach serve`` subprocess;
   :func:`wait_for_service` waits for its liveliness token.
@@ -22,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import signal
 import subprocess
 import sys
 import time
@@ -37,6 +35,7 @@ from adapters.naoqi import NaoqiRobot
 from adapters.tablet import TabletServer
 from adapters.zenoh_bus import ZenohBus
 from behaviours.schema import Behaviour
+from controller.lifecycle import StopSignals, tick_forever
 from controller.liveview import LiveView
 from controller.records import SessionRecord
 from controller.report import write_report
@@ -48,9 +47,7 @@ from gwr.subnode import SubnodeGWR
 
 logger = logging.getLogger(__name__)
 
-TICK_S = 0.02  # real seconds between the in-process feedback service's timer ticks
 SERVICE_WAIT_S = 10.0  # a coach serve process needs a few seconds to import and load its model
-STOP_GRACE_S = 15.0  # after a stop signal, the session has this long to say goodbye
 SERVE_LOG = "serve.log"
 
 
@@ -77,49 +74,6 @@ def undo_later(stack: AsyncExitStack, what: str, undo: Callable[[], Any]) -> Non
     stack.push_async_callback(quietly)
 
 
-class StopSignals:
-    """SIGINT/SIGTERM while a command runs: ask the session to end (farewell), then give up after a grace."""
-
-    def __init__(self, grace_s: float = STOP_GRACE_S) -> None:
-        self.grace_s = grace_s
-        self.received: str | None = None
-        self.session: CoachSession | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._main: asyncio.Task[Any] | None = None
-
-    def __enter__(self) -> StopSignals:
-        self._loop, self._main = asyncio.get_running_loop(), asyncio.current_task()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._loop.add_signal_handler(sig, self._on_signal, sig)
-            except (RuntimeError, ValueError):  # not the main thread (tests running a command in a thread)
-                logger.debug("cannot handle %s here", sig.name)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._loop.remove_signal_handler(sig)
-            except (RuntimeError, ValueError):
-                pass
-
-    def _on_signal(self, sig: signal.Signals) -> None:
-        first = self.received is None
-        self.received = self.received or sig.name
-        session = self.session
-        if first and session is not None and session.running:
-            logger.warning("%s: ending the session (again to stop at once)", sig.name)
-            session.request_stop(sig.name)
-            self._loop.call_later(self.grace_s, self._cancel)
-        else:
-            logger.warning("%s: stopping now", sig.name)
-            self._cancel()
-
-    def _cancel(self) -> None:
-        if self._main is not None and not self._main.done():
-            self._main.cancel()
-
-
 class ServiceHost(Protocol):
     """Where the feedback service runs: started, stopped (a fault), closed (flushed), ticked."""
 
@@ -133,15 +87,6 @@ class ServiceHost(Protocol):
     async def close(self) -> None: ...
 
     async def tick_forever(self) -> None: ...
-
-
-async def tick_forever(service: Callable[[], FeedbackService | None], period_s: float = TICK_S) -> None:
-    """The feedback service's clock: ``tick()`` every ``period_s`` while ``service()`` gives one."""
-    while True:
-        current = service()
-        if current is not None:
-            current.tick()
-        await asyncio.sleep(period_s)
 
 
 class InProcessService:

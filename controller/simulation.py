@@ -37,7 +37,6 @@ from controller.host import (
     Place,
     ServiceHost,
     ServiceProcess,
-    StopSignals,
     coach,
     conclude,
     open_session,
@@ -45,6 +44,7 @@ from controller.host import (
     undo_later,
     wait_for_service,
 )
+from controller.lifecycle import StopSignals
 from controller.models import simulated_expert_model
 from controller.userdata import add_user_data_options, session_exercise
 from gwr.messages import key

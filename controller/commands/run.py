@@ -11,7 +11,7 @@ The tablet page is served on the address facing the robot (:mod:`adapters.netadd
 per-session token; on a robot without ``ALTabletService``, or whose tablet has no Wi-Fi to reach
 it, the session goes on with speech and gestures, and says so.
 
-SIGINT/SIGTERM end the session as a head touch does (:class:`controller.host.StopSignals`):
+SIGINT/SIGTERM end the session as a head touch does (:class:`controller.lifecycle.StopSignals`):
 farewell, tablet hidden, the robot's awareness and autonomous life restored, profile and report
 written; exit status 0 after SIGTERM, 130 after SIGINT.
 """
@@ -42,7 +42,6 @@ from controller.errors import UsageError
 from controller.host import (
     InProcessService,
     Place,
-    StopSignals,
     coach,
     conclude,
     open_session,
@@ -51,6 +50,7 @@ from controller.host import (
     undo_later,
     wait_for_service,
 )
+from controller.lifecycle import StopSignals
 from controller.models import simulated_expert_model
 from controller.robot_args import add_robot_arguments, check_robot_args
 from controller.userdata import add_user_data_options, data_dir_of, session_exercise

@@ -10,22 +10,21 @@ goes away later is retried by zenoh, and the replica says so (and again when it 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
 import os
-import signal
 import socket
 import sys
-import threading
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
 
 from adapters.zenoh_bus import ZenohBus
 from adapters.zenoh_config import default_config, exposure, load_config
-from controller.cli import UsageError
+from controller.errors import UsageError
+from controller.lifecycle import StopSignals, tick_forever
 from gwr.fleet import Replica, model_identity
 from gwr.service import FeedbackService, check_robot_id, check_robot_ids
 from gwr.store import load_model
@@ -101,13 +100,6 @@ def run(args: argparse.Namespace) -> int:
     for risk in exposure(config):
         logger.warning("zenoh configuration: %s", risk)
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        logger.info("signal %d: stopping", signum)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = ZenohBus(config)  # an unreachable router: OSError, one line, exit 2
     replica = None
     try:
@@ -129,14 +121,12 @@ def run(args: argparse.Namespace) -> int:
                   f"{where or ', '.join(args.connect or [])}", flush=True)
         else:
             print(f"serving {','.join(robots)} on {where}", flush=True)
-        _serve(bus, service, stop, watch_router=_is_client(config))
+        asyncio.run(_serve(service, bus if _is_client(config) else None))
         if replica is not None:
             replica.close()  # robots handed over first
         service.close()  # tokens withdrawn, queue drained, profiles flushed
     finally:
         bus.close()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     print("stopped", file=sys.stderr, flush=True)
     return 0
 
@@ -148,15 +138,23 @@ def _is_client(config: Any) -> bool:
         return False
 
 
-def _serve(bus: ZenohBus, service: FeedbackService, stop: threading.Event, *, watch_router: bool) -> None:
-    """Tick the service until ``stop``; a client says when it loses and regains its router."""
-    ticks_per_check = max(1, round(ROUTER_CHECK_S / TICK_PERIOD_S))
-    lost_checks, n = 0, 0
-    while not stop.wait(TICK_PERIOD_S):
-        service.tick()
-        n += 1
-        if not watch_router or n % ticks_per_check:
-            continue
+async def _serve(service: FeedbackService, client_bus: ZenohBus | None) -> None:
+    """Tick the service until SIGINT/SIGTERM; a client (``client_bus``) says when it loses and
+    regains its router."""
+    with StopSignals():
+        clocks = [tick_forever(lambda: service, TICK_PERIOD_S)]
+        if client_bus is not None:
+            clocks.append(_watch_router(client_bus))
+        try:
+            await asyncio.gather(*clocks)
+        except asyncio.CancelledError:  # the stop signal
+            pass
+
+
+async def _watch_router(bus: ZenohBus) -> None:
+    lost_checks = 0
+    while True:
+        await asyncio.sleep(ROUTER_CHECK_S)
         if bus.routers() > 0:
             if lost_checks:
                 print(f"router reachable again after {lost_checks * ROUTER_CHECK_S:.0f} s: serving",

@@ -5,7 +5,7 @@ SIGINT and SIGTERM ask the session to stop: Pepper says goodbye, the tablet is h
 autonomous life are restored, the service flushes the profile and the report is written; the exit
 status is then 0 after SIGTERM and 130 after SIGINT (the shell's convention for an interrupted
 command). A second signal, or a session that has not ended ``STOP_GRACE_S`` after the first, cancels
-what is left (the cleanup still runs): :class:`controller.host.StopSignals`.
+what is left (the cleanup still runs): :class:`controller.lifecycle.StopSignals`.
 """
 from __future__ import annotations
 
