@@ -25,7 +25,7 @@ from gwr.feedback import red_joints, rescale
 from gwr.filters import filter_many
 from gwr.intake import _fast_pose, _Frame
 from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
-from gwr.messages import MessageError, Pose
+from gwr.messages import Feedback, MessageError, Pose
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.positioning import usable
 from gwr.scoring import candidate_phases, unlike_standing
@@ -237,14 +237,14 @@ class PoseRounds:
         shown = self._debounced(st, red)
         n_steps = len(f.expected)
         tempo = u.tempo if u is not None else 0.0
-        message = {
-            "seq": f.pose.seq, "frame": st.rep_frame if u is not None and u.in_rep else 0,
-            "joint_error_px": (rounded if complete else [None if math.isnan(e) else e for e in rounded]),
-            "joint_red": shown.tolist(), "flagged": [JOINTS[j] for j in np.flatnonzero(shown)],
-            "d_pose_px": round(d, 3), "rep": f.reps,
-            "phase": round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
-            "tempo": round(tempo, 4),
-        }
+        message = Feedback(
+            seq=f.pose.seq, frame=st.rep_frame if u is not None and u.in_rep else 0,
+            joint_error_px=rounded if complete else [None if math.isnan(e) else e for e in rounded],
+            joint_red=shown.tolist(), flagged=[JOINTS[j] for j in np.flatnonzero(shown)],
+            d_pose_px=round(d, 3), rep=f.reps,
+            phase=round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
+            tempo=round(tempo, 4),
+        ).to_dict()
         keys = self._keys.get(st.robot)
         if keys is None:
             return  # removed meanwhile
