@@ -72,6 +72,7 @@ class RobotState:
     rep_frame: int = 0  # frames since the rep in progress started
     recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
+    before_control: list[tuple[np.ndarray, float]] = field(default_factory=list)  # recent_raw at the last control
     enroll_frames: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
     enroll_stamps: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
     enroll_until: float | None = None  # tracker clock at which the enrolment recording stops
@@ -89,9 +90,31 @@ class RobotState:
         return self.reps_before + (self.tracker.reps if self.tracker is not None else 0)
 
     def reset(self, mode: str, user: str, exercise: str) -> None:
+        """A control (start, enroll, stop): a new session, perhaps the same person standing there.
+
+        The person's last poses before it are kept aside (:meth:`stood_before`): someone who stood
+        still while Pepper asked for a squat and starts at once is not asked to stand still again
+        (the control reaches the service a moment after they heard it)."""
+        before = [] if self.lost else list(self.recent_raw)
+        self.forget_person()
         self.mode, self.user, self.exercise = mode, user, exercise
         self.reps_before = 0
-        self.forget_person()
+        self.before_control = before
+
+    def stood_before(self, keypoints: np.ndarray, same_px: float) -> None:
+        """The first usable pose after a control: when every joint seen in it is within ``same_px``
+        of where it stood just before the control (the median of those poses), those poses count
+        towards the stillness gate, one frame short of its window, so this pose can complete it."""
+        before, self.before_control = self.before_control, []
+        if not before or not self.still.frames:
+            return
+        standing = np.median(np.stack([kp for kp, _ in before]), axis=0)
+        seen = (keypoints[:, 2] > 0) & (standing[:, 2] > 0)
+        if not seen.any() or np.max(np.hypot(*(keypoints[seen, :2] - standing[seen, :2]).T)) > same_px:
+            return  # another pose than before (another person, or the same standing otherwise)
+        for kp, stamp in before[-self.still.frames:]:
+            self.still.update(kp, stamp)
+        self.recent_raw.extend(before)
 
     def forget_person(self) -> None:
         """The person is gone (or a new start): select again on their next still frames."""
@@ -108,6 +131,7 @@ class RobotState:
         self.filter.reset()
         self.recent_red.clear()
         self.recent_raw.clear()
+        self.before_control = []
 
     # ------------------------------------------------------------------ per pose
     def begin(self, chosen: Selection, followed: Followed, window: np.ndarray, params: GWRParams) -> None:

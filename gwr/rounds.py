@@ -69,6 +69,9 @@ class PoseRounds:
         # the stillness gate decides the selection now; once a robot is tracked it only marks
         # the still frames the wobble is measured on, after the feedback is out
         waiting = [f for f in frames if f.mode != "idle" and f.state.tracker is None]
+        for f in waiting:
+            if f.state.before_control and f.usable:
+                f.state.stood_before(f.keypoints, self.params.d_pose_px)
         for f, still in zip(waiting, update_many([f.state.still for f in waiting],
                                                  [f.keypoints if f.usable else None for f in waiting],
                                                  [f.pose.stamp for f in waiting])):
@@ -127,7 +130,7 @@ class PoseRounds:
         if is_usable:
             st.last_seen, st.lost = arrival, False
         frame = _Frame(st, pose, kp, raw=kp, mode=st.mode, usable=is_usable)
-        if st.mode != "idle" and is_usable:
+        if is_usable:  # in every mode: a control's first poses may stand on them (RobotState.reset)
             st.recent_raw.append((kp, pose.stamp))
         return frame
 

@@ -26,7 +26,9 @@ frames (default 6, 0.2 s at 30 fps) whose mean joint speed, a least-squares slop
 stamps so that keypoint jitter and a camera's frame rate do not count as motion, is below
 ``still_px_per_frame`` per 1/30 s (default 1.5; walking in at 3 m is about 4). Until the
 selection, a pose of ``exercise`` gets feedback against the first step of what it would select
-(no rep is tracked) and a pose of ``enroll`` is not recorded.
+(no rep is tracked) and a pose of ``enroll`` is not recorded. The poses just before a control
+count towards it when the first pose after it stands where they stood (every joint within
+``d_t,pose``): a person asked to squat who starts at once need not stand still again.
 
 Events (``<prefix>/<robot>/events``, ``{"event": name, ...}``):
 

@@ -228,6 +228,31 @@ def test_enrolment_of_a_person_walking_into_place_selects_on_the_still_frame_and
     assert done["triggered"] is True  # 04's proportions differ from the expert's (a joint > 5 px)
 
 
+def test_a_person_who_stood_still_before_the_enroll_and_squats_at_once_is_enrolled(r1: Robot) -> None:
+    """Pepper asks for the squat and the person starts at once, before the service had the
+    ``enroll`` and six still frames after it: the still frames just before it count."""
+    rep = generate("04", "correct")
+    moving = np.flatnonzero(np.abs(rep[:, :, :2] - rep[0, :, :2]).max(axis=(1, 2)) > 0.5)[0]
+    r1.send(np.repeat(rep[:1], 10, axis=0))  # idle: standing in place while Pepper speaks
+    r1.control(cmd="enroll", user="dee")
+    r1.send(rep[moving - 1:])  # one standing pose, then straight down
+    r1.send(np.repeat(rep[-1:], 10, axis=0))
+    (selected,) = r1.named("selected")
+    assert selected["mode"] == "enroll" and selected["seq"] == 11  # the first pose after the control
+    assert len(r1.named("enrollment_done")) == 1
+
+
+def test_poses_from_before_a_control_do_not_count_when_the_person_stands_otherwise(r1: Robot) -> None:
+    rep = generate("04", "correct")
+    r1.send(np.repeat(rep[:1], 10, axis=0))
+    r1.control(cmd="enroll", user="dee")
+    other = rep[:30].copy()
+    other[:, INDEX["RWrist"], 0] += 7.0  # a hand held otherwise than a moment ago
+    r1.send(other)
+    (selected,) = r1.named("selected")
+    assert selected["seq"] == 10 + STILL_FRAMES + 1  # six still frames of its own, as without the poses before
+
+
 def test_exercise_after_walking_in_counts_the_rep(r1: Robot) -> None:
     r1.control(cmd="start")
     r1.send(walk_in("01"))
