@@ -83,6 +83,22 @@ class Replica:
         if not re.match(rf"replica {name} serving", line):
             self.proc.kill()
             raise AssertionError(f"replica {name} did not start: {line!r} {self.proc.stderr.read()!r}")
+        # drained while it runs: a full pipe would block the replica on its next log line
+        self.log: list[str] = []
+        self._drain = threading.Thread(target=lambda: self.log.extend(self.proc.stderr), daemon=True)
+        self._drain.start()
+
+    def tail(self) -> str:
+        return "".join(self.log[-10:])
+
+    def said(self, text: str, timeout: float) -> bool:
+        """Whether a line of the replica's stderr holds ``text`` within ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in line for line in list(self.log)):
+                return True
+            time.sleep(0.05)
+        return False
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -92,6 +108,7 @@ class Replica:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        self._drain.join(timeout=5)
         for stream in (self.proc.stdout, self.proc.stderr):
             stream.close()
 
@@ -108,6 +125,7 @@ class Fleet:
         self.starts: dict[str, int] = dict.fromkeys(ROBOTS, 0)
         self.sent: dict[str, int] = dict.fromkeys(ROBOTS, 0)
         self.pending: list[str] = []
+        self.errors: list[str] = []  # what went wrong in the sender thread (it keeps sending)
         self.running = True
         self.session.declare_subscriber("coach/*/feedback", self._on_feedback)
         self.session.liveliness().declare_subscriber("coach/*/service", self._on_token, history=True)
@@ -142,7 +160,11 @@ class Fleet:
             with self.lock:
                 todo, self.pending = self.pending, []
             for robot in todo:
-                self._start(robot)
+                try:
+                    self._start(robot)
+                except Exception as exc:  # noqa: BLE001 - reported by wait(), the poses go on
+                    with self.lock:
+                        self.errors.append(f"start {robot}: {exc!r}")
             kp = np.round(FRAMES[f % len(FRAMES)], 2).tolist()
             for r in ROBOTS:
                 with self.lock:
@@ -162,7 +184,12 @@ class Fleet:
                 if condition():
                     return
             time.sleep(0.02)
-        raise AssertionError(f"timed out waiting for {what}")
+        with self.lock:
+            state = {r: {"sent": self.sent[r], "last_answered": max((q for q, _ in self.feedback[r]), default=None),
+                         "starts": self.starts[r], "token": self.alive[r]} for r in ROBOTS}
+            errors = list(self.errors)
+        raise AssertionError(f"timed out waiting for {what}: {state}; sender errors {errors}; "
+                             f"sender alive {self.thread.is_alive()}")
 
     def close(self) -> None:
         self.running = False
@@ -187,8 +214,11 @@ def test_two_replicas_share_six_robots_and_one_takes_over_within_a_second_after_
         os.kill(victim.proc.pid, signal.SIGKILL)
         victim.proc.wait()
         # every robot answered again: a feedback of a pose sent after the kill
-        fleet.wait(lambda: all(any(seq >= before[r] for seq, _ in fleet.feedback[r][-40:]) for r in ROBOTS),
-                   20, "every robot answered after the kill")
+        try:
+            fleet.wait(lambda: all(any(seq >= before[r] for seq, _ in fleet.feedback[r][-40:]) for r in ROBOTS),
+                       20, "every robot answered after the kill")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}\nsurvivor's log:\n{replicas[1].tail()}") from None
         back = {r: min(t for seq, t in fleet.feedback[r] if seq >= before[r]) - killed for r in orphans}
         assert max(back.values()) < FAILOVER_JUDGED_S, back
         with fleet.lock:
@@ -239,15 +269,9 @@ def test_a_router_that_goes_away_is_retried_and_said(model_path: Path, tmp_path:
     replica = Replica(model_path, endpoint, "alpha", tmp_path)
     try:
         router.close()
-        said = []
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and not any("router unreachable" in line for line in said):
-            said.append(replica.proc.stderr.readline())
-        assert any("zenoh keeps retrying" in line for line in said), said
+        assert replica.said("router unreachable: zenoh keeps retrying", 15), replica.tail()
         router = zenoh.open(zconfig("router", [endpoint], []))
-        while time.monotonic() < deadline + 15 and not any("reachable again" in line for line in said):
-            said.append(replica.proc.stderr.readline())
-        assert any("reachable again" in line for line in said), said
+        assert replica.said("router reachable again", 15), replica.tail()
         assert replica.proc.poll() is None
     finally:
         replica.stop()
