@@ -13,7 +13,9 @@ session putting JSON poses and subscribing to the feedback.
 
 - the floor: bench/echo.py, a bare zenoh session putting each pose's bytes back, measured in the
   same run at the same pacing (30 fps, one pose at a time) and payload, in alternating rounds;
-- profile: where the service's CPU time goes per pose (stages of one batch, in this process).
+- profile: where the service's CPU time goes per pose (stages of one batch, in this process), for
+  batches of ``--robots`` robots (``profile``) and of one (``profile_one_robot``, the latency's case,
+  back to back and paced at ``--fps``).
 
 Targets (issue 14): p50 at most 1.3 times the echo's and p99 under 3 ms; 300 robots × 30 fps
 (9,000 poses/s) with no pose dropped or reordered. Writes ``bench/results/service.json``.
@@ -122,7 +124,7 @@ class Service:
         self.session.close()
         self.proc.send_signal(signal.SIGTERM)
         try:
-            return self.proc.wait(timeout=20)
+            return self.proc.wait(timeout=60)  # it drains what is queued first: a fleet behind takes a while
         finally:
             if self.proc.poll() is None:
                 self.proc.kill()
@@ -182,10 +184,15 @@ def bench_latency(service: Service, echo: Service, n: int, fps: float, rounds: i
     return out
 
 
-def profile_pose_path(model_path: Path, robots: int, frames: int) -> dict[str, Any]:
+def profile_pose_path(model_path: Path, robots: int, frames: int, fps: float | None = None) -> dict[str, Any]:
     """Where the service's CPU time goes per pose, in this process (no transport): the stages of
-    one batch of ``robots`` robots (one pose each), timed by wrapping them, CPU microseconds."""
+    one batch of ``robots`` robots (one pose each), timed by wrapping them, CPU microseconds.
+
+    ``fps``: the batches paced at that rate, as the latency's poses come (each then finds the
+    caches cold: on this shared machine a pose costs about twice the CPU it costs back to back);
+    None: back to back."""
     from adapters.bus import decode, encode
+    import gwr.rounds as R
     import gwr.service as S
     from gwr.store import load_model
 
@@ -209,16 +216,17 @@ def profile_pose_path(model_path: Path, robots: int, frames: int) -> dict[str, A
                 acc[label] = acc.get(label, 0.0) + time.process_time() - t
         return wrapper
 
-    saved = {name: getattr(S, name) for name in ("filter_many", "update_many", "track_many")}
-    saved_methods = {name: getattr(S.FeedbackService, name) for name in ("_parse", "_feedback", "_after_round")}
+    # the pose path is gwr.rounds (PoseRounds, the service's base class): its names are wrapped there
+    saved = {name: getattr(R, name) for name in ("filter_many", "update_many", "track_many")}
+    saved_methods = {name: getattr(R.PoseRounds, name) for name in ("_parse", "_feedback", "_after_round")}
     try:
-        S.filter_many = timed(saved["filter_many"], "1-euro filter")
-        S.update_many = timed(saved["update_many"], "stillness gate")
-        S.track_many = timed(saved["track_many"], "phase tracker")
-        S.FeedbackService._parse = timed(saved_methods["_parse"], "validation and conversion")
-        S.FeedbackService._feedback = timed(saved_methods["_feedback"], "feedback message (and its encode)")
-        S.FeedbackService._after_round = timed(saved_methods["_after_round"],
-                                               "after the feedback: stillness, wobble, reps, verdicts")
+        R.filter_many = timed(saved["filter_many"], "1-euro filter")
+        R.update_many = timed(saved["update_many"], "stillness gate")
+        R.track_many = timed(saved["track_many"], "phase tracker")
+        R.PoseRounds._parse = timed(saved_methods["_parse"], "validation and conversion")
+        R.PoseRounds._feedback = timed(saved_methods["_feedback"], "feedback message (and its encode)")
+        R.PoseRounds._after_round = timed(saved_methods["_after_round"],
+                                          "after the feedback: stillness, wobble, reps, verdicts")
         ids = [f"p{i}" for i in range(robots)]
         svc = S.FeedbackService(Bus(), load_model(model_path), ids, threaded=False, own_intake=False,
                                 scorer=timed(S.joint_errors, "scoring (batched joint_errors)"))
@@ -234,19 +242,22 @@ def profile_pose_path(model_path: Path, robots: int, frames: int) -> dict[str, A
         for b in decoded[:warm]:
             svc._process(b)
         acc.clear()
-        t = time.process_time()
+        total = 0.0
         for b in decoded[warm:]:
+            if fps:
+                time.sleep(1.0 / fps)
+            t = time.process_time()
             svc._process(b)
-        total = time.process_time() - t
+            total += time.process_time() - t
     finally:
         for name, fn in saved.items():
-            setattr(S, name, fn)
+            setattr(R, name, fn)
         for name, fn in saved_methods.items():
-            setattr(S.FeedbackService, name, fn)
+            setattr(R.PoseRounds, name, fn)
     n = robots * (frames - warm)
     stages = {k: round(v / n * 1e6, 2) for k, v in sorted(acc.items(), key=lambda kv: -kv[1])}
     stages["decode (orjson)"] = round(decode_s / (robots * frames) * 1e6, 2)
-    return {"robots_per_batch": robots, "poses": n, "cpu_us_per_pose_in_process": round(total / n * 1e6, 2),
+    return {"robots_per_batch": robots, "paced_fps": fps, "poses": n, "cpu_us_per_pose_in_process": round(total / n * 1e6, 2),
             "stages_cpu_us_per_pose": stages,
             "note": "the encode is inside the feedback message, the stillness gate of tracked robots inside "
                     "'after the feedback'; the rest of the total is the round's own work (interpolation, "
@@ -389,6 +400,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         model = save_model(train_model(generate("01", "correct"), params), Path(tmp) / "model.npz")
         profile = profile_pose_path(model, min(args.robots, 300), 130)  # the reps finish within it
+        # the latency's case: a batch of one, back to back and paced at the latency's rate (six reps)
+        profile_one = {"back_to_back": profile_pose_path(model, 1, 630),
+                       "paced": profile_pose_path(model, 1, 630, fps=args.fps)}
         fleet_ids = [f"f{i:03d}" for i in range(args.robots)]
         service = Service(model, ["lat", *fleet_ids])
         echo = Service(None, ["lat"], echo=True)
@@ -404,7 +418,7 @@ def main() -> int:
     result = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_before": load_before, "load_average_after": os.getloadavg()},
-        "latency": latency, "profile": profile, "fleet": fleet, "scoring": scoring, "serve_exit_code": exit_code,
+        "latency": latency, "profile": profile, "profile_one_robot": profile_one, "fleet": fleet, "scoring": scoring, "serve_exit_code": exit_code,
         "targets": {"latency_p50_over_echo": 1.3, "latency_p99_ms": 3.0, "fleet_poses_per_s": 9000,
                     "latency_met": bool(latency["p50_over_echo"] <= 1.3 and latency["service"]["p99_ms"] < 3.0),
                     "fleet_met": bool(fleet["dropped"] == 0 and fleet["reordered"] == 0
@@ -416,8 +430,10 @@ def main() -> int:
     print(f"latency at {lat['fps']:g} fps: service p50 {lat['service']['p50_ms']:.3f} ms, p99 "
           f"{lat['service']['p99_ms']:.3f} ms; echo p50 {lat['echo']['p50_ms']:.3f} ms, p99 {lat['echo']['p99_ms']:.3f} ms;"
           f" p50 {lat['p50_over_echo']:.2f}x the echo")
-    print(f"profile (CPU us/pose, {profile['robots_per_batch']} robots a batch): total "
-          f"{profile['cpu_us_per_pose_in_process']}: " + ", ".join(f"{k} {v}" for k, v in profile['stages_cpu_us_per_pose'].items()))
+    for prof in (profile_one["paced"], profile_one["back_to_back"], profile):
+        pacing = f"paced at {prof['paced_fps']:g} fps" if prof["paced_fps"] else "back to back"
+        print(f"profile (CPU us/pose, {prof['robots_per_batch']} robot(s) a batch, {pacing}): total "
+              f"{prof['cpu_us_per_pose_in_process']}: " + ", ".join(f"{k} {v}" for k, v in prof['stages_cpu_us_per_pose'].items()))
     print(f"fleet {fleet['robots']} robots x {fleet['fps']:g} fps: {fleet['feedback_received']}/"
           f"{fleet['poses_sent']} feedback, {fleet['reordered']} reordered, "
           f"{fleet['throughput_per_s']:.0f}/s ({fleet['poses_per_cpu_s']} per CPU second of the service), "
