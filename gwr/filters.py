@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gwr.body25 import N_JOINTS
+from gwr.rows import stack_rows
 
 
 @dataclass(frozen=True)
@@ -111,10 +112,10 @@ def filter_many(filters: list[OneEuroFilter], keypoints: np.ndarray, stamps: lis
     xy = kp[:, :, :2]
     present = kp[:, :, 2] > 0
     dt = np.array([dts[i] for i in rows])[:, None, None]
-    last_x = np.stack([f._x for f in group])
-    last_dx = np.stack([f._dx for f in group])
+    last_x = stack_rows([f._x for f in group])
+    last_dx = stack_rows([f._dx for f in group])
     # a joint back after missing restarts where it is now (its raw speed is then 0)
-    fresh = (present & ~np.stack([f._seen for f in group]))[..., None]
+    fresh = (present & ~stack_rows([f._seen for f in group]))[..., None]
     x = np.where(fresh, xy, last_x)
     dx = np.where(fresh, 0.0, last_dx)
     dx_new = dx + _alpha(p.d_cutoff_hz, dt) * ((xy - x) / dt - dx)

@@ -14,6 +14,7 @@ import numpy as np
 
 from gwr.body25 import FEET, INDEX, N_JOINTS
 from gwr.feedback import ANCHOR_SCALE_PX, feet_translation
+from gwr.rows import stack_rows
 
 # part -> (joint, the joints whose mean is its origin; none: the feet, found robustly)
 PHASE_PARTS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
@@ -105,10 +106,10 @@ def displacements(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple
     """:meth:`PartObserver.displacement` of frame ``keypoints[i]`` (m, 25, 3) by ``observers[i]``:
     (m, J, 2), (m, J), (m, P). Row by row (each row's sums along its own memory), so a frame's
     result does not depend on the other rows: a robot measured alone or in a batch gets the same bits."""
-    st_xy = np.stack([o._st_xy for o in observers]) if len(observers) > 1 else observers[0]._st_xy[None]
-    local = np.stack([o._st_local for o in observers]) if len(observers) > 1 else observers[0]._st_local[None]
+    st_xy = stack_rows([o._st_xy for o in observers])
+    local = stack_rows([o._st_local for o in observers])
     scale = np.array([o.scale for o in observers])
-    part_range = np.stack([o.part_range for o in observers]) if len(observers) > 1 else observers[0].part_range[None]
+    part_range = stack_rows([o.part_range for o in observers])
     xy = keypoints[..., :2]
     present = keypoints[..., 2] > 0
     feet = present & _FOOT

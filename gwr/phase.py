@@ -49,6 +49,7 @@ from gwr.feedback import body_height
 from gwr.parts import MEMBERS, PART, PartObserver, displacements, part_displacement
 from gwr.phase_kernels import costs, joint_weights, predict
 from gwr.reps import RepCounter, RepSpan
+from gwr.rows import stack_rows
 
 logger = logging.getLogger(__name__)
 
@@ -156,6 +157,7 @@ class PhaseReference:
         self._tx = np.ascontiguousarray(self.displacement[:, self.used, 0])  # (n_states, U)
         self._ty = np.ascontiguousarray(self.displacement[:, self.used, 1])
         self._start_mask = self.states <= self.leave_step
+        self._around = np.arange(-p.substeps, p.substeps + 1)  # the states the phase is refined over
         self._end_mask = self.states >= self.return_step
 
     def _crossing(self, d: np.ndarray, fraction: float, peak: int, *, down: bool) -> float:
@@ -302,19 +304,23 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     bands = np.array([t._tick(s) for t, s in zip(trackers, stamps)])
     disp, seen, departure = displacements(keypoints, [t.observer for t in trackers])
     one = len(trackers) == 1
-    belief = predict(trackers[0]._belief[None] if one else np.stack([t._belief for t in trackers]),
-                     _rows([r._start_mask for r in refs]), _rows([r._end_mask for r in refs]),
+    belief = predict(stack_rows([t._belief for t in trackers]),
+                     stack_rows([r._start_mask for r in refs]), stack_rows([r._end_mask for r in refs]),
                      np.array([len(r._start_region) for r in refs], dtype=np.float64), bands, p.p_wrap, p.p_restart)
-    per_joint = joint_weights(seen, departure, _rows([r.informative for r in refs]), p.weight_floor)
-    cost = np.empty_like(belief)
-    by_ref: dict[int, list[int]] = {}
-    for i, r in enumerate(refs):
-        by_ref.setdefault(id(r), []).append(i)
-    for rows in by_ref.values():  # chunks small enough for the cache: (rows, states, joints)
-        ref = refs[rows[0]]
-        for lo in range(0, len(rows), COST_ROWS):
-            chunk = rows[lo:lo + COST_ROWS]
-            cost[chunk] = costs(ref._tx, ref._ty, disp[chunk][:, ref.used], per_joint[chunk][:, ref.used], p.cap_px)
+    per_joint = joint_weights(seen, departure, stack_rows([r.informative for r in refs]), p.weight_floor)
+    if one:  # a robot alone (the latency's case): its one chunk, no gathering of rows
+        ref = refs[0]
+        cost = costs(ref._tx, ref._ty, disp[:, ref.used], per_joint[:, ref.used], p.cap_px)
+    else:
+        cost = np.empty_like(belief)
+        by_ref: dict[int, list[int]] = {}
+        for i, r in enumerate(refs):
+            by_ref.setdefault(id(r), []).append(i)
+        for rows in by_ref.values():  # chunks small enough for the cache: (rows, states, joints)
+            ref = refs[rows[0]]
+            for lo in range(0, len(rows), COST_ROWS):
+                chunk = rows[lo:lo + COST_ROWS]
+                cost[chunk] = costs(ref._tx, ref._ty, disp[chunk][:, ref.used], per_joint[chunk][:, ref.used], p.cap_px)
     # the evidence only where the belief can be: states below SUPPORT of the largest are not weighed
     support = belief > SUPPORT * belief.max(axis=1, keepdims=True)
     lowest = np.where(support, cost, np.inf).min(axis=1, keepdims=True)
@@ -323,16 +329,13 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     with np.errstate(invalid="ignore", divide="ignore"):
         posterior = np.where(total > 0, weighed / total, 1.0 / n)
     # the maximum refined to a fraction of a step: the mean over its neighbourhood
-    window = posterior.argmax(axis=1)[:, None] + np.arange(-p.substeps, p.substeps + 1)
+    window = posterior.argmax(axis=1)[:, None] + refs[0]._around
     inside = (window >= 0) & (window < n)
     idx = np.clip(window, 0, n - 1)
-    w = np.where(inside, np.take_along_axis(posterior, idx, axis=1), 0.0)
+    w = np.where(inside, posterior[np.arange(len(idx))[:, None], idx], 0.0)
     phases = (w * states[idx]).sum(axis=1) / w.sum(axis=1)
     return [t._advance(posterior[i], float(phases[i])) for i, t in enumerate(trackers)]
 
-
-def _rows(arrays: list[np.ndarray]) -> np.ndarray:
-    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
 
 
 @dataclass

@@ -28,6 +28,7 @@ from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, Robo
 from gwr.messages import Feedback, MessageError, Pose
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.positioning import usable
+from gwr.rows import stack_rows
 from gwr.scoring import candidate_phases, unlike_standing
 from gwr.stillness import update_many
 from gwr.subnode import learning_needed
@@ -62,7 +63,7 @@ class PoseRounds:
         frames = [f for f in parsed if f is not None]
         live = [f for f in frames if f.mode != "idle" and f.usable]
         if live:
-            filtered = filter_many([f.state.filter for f in live], np.stack([f.raw for f in live]),
+            filtered = filter_many([f.state.filter for f in live], stack_rows([f.raw for f in live]),
                                    [f.pose.stamp for f in live])
             for f, kp in zip(live, filtered):
                 f.keypoints = kp
@@ -78,7 +79,7 @@ class PoseRounds:
             f.still, f.gated = still, True
         tracked = [f for f in frames if f.mode != "idle" and self._gate(f)]
         if tracked:
-            updates = track_many([f.state.tracker for f in tracked], np.stack([f.keypoints for f in tracked]),
+            updates = track_many([f.state.tracker for f in tracked], stack_rows([f.keypoints for f in tracked]),
                                  [f.pose.stamp for f in tracked])
             for f, update in zip(tracked, updates):
                 f.update, f.phase, f.reps = update, update.phase, f.state.reps
@@ -195,7 +196,7 @@ class PoseRounds:
         tol = np.maximum(self.params.timing_tolerance_steps, [f.tolerance for f in active])
         phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
         k, n = phases.shape
-        obs = rescale(np.stack([f.keypoints for f in active]), np.array([f.scale for f in active]))
+        obs = rescale(stack_rows([f.keypoints for f in active]), np.array([f.scale for f in active]))
         expected = np.empty((k, n, N_JOINTS, 2))
         for rows in _same_trajectory(active):
             expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
@@ -203,9 +204,8 @@ class PoseRounds:
         errors = self.scorer(np.tile(obs, (k, 1, 1)), expected.reshape((-1,) + expected.shape[2:]), self.params,
                              roll=roll)
         errors = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
-        default = np.full(N_JOINTS, self.params.d_pose_px)
-        red = red_joints(errors, self.params, np.stack([default if f.thresholds is None else f.thresholds
-                                                        for f in active]))
+        red = red_joints(errors, self.params, stack_rows([self._default_thresholds() if f.thresholds is None
+                                                          else f.thresholds for f in active]))
         present = ~np.isnan(errors)
         count = present.sum(axis=1)
         d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
@@ -213,6 +213,10 @@ class PoseRounds:
         for i, f in enumerate(active):
             f.errors, f.red = errors[i], red[i]
             self._feedback(f, errors[i], red[i], rounded[i], float(d[i]), bool(count[i] == N_JOINTS))
+
+    def _default_thresholds(self) -> np.ndarray:
+        """``d_t,pose`` for every joint (25,): the red threshold before a person's own is measured."""
+        return np.full(N_JOINTS, self.params.d_pose_px)
 
     def _debounced(self, st: RobotState, red: np.ndarray) -> np.ndarray:
         """Red on the tablet: over the joint's threshold in most of the last ``red_window`` frames.
