@@ -194,6 +194,14 @@ class JointVerdict:
     mean_error_px: float | None = None
 
 
+def _text(value: Any) -> str | None:
+    return value if isinstance(value, str) else None
+
+
+def _count(value: Any) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
 @dataclass(frozen=True)
 class RepDone:
     """``rep_done`` (exercise mode): a repetition finished, with its verdict (:mod:`gwr.verdict`)."""
@@ -203,17 +211,34 @@ class RepDone:
     dominant_issue: str | None = None  # a body-part group or "tempo"
     duration_s: float | None = None
     joints: dict[str, JointVerdict] = field(default_factory=dict)
+    user: str | None = None
+    exercise: str | None = None
+    frames: int | None = None
+    too_fast: bool = False
+    flagged: tuple[str, ...] = ()
+    group_red_share: dict[str, float] = field(default_factory=dict)
     NAME: ClassVar[str] = "rep_done"
 
     @classmethod
-    def from_fields(cls, fields: dict[str, Any]) -> "RepDone":
+    def from_fields(cls, fields: dict[str, Any]) -> RepDone:
         joints = {name: JointVerdict(_real(j.get("red_fraction")) or 0.0, _real(j.get("mean_error_px")))
                   for name, j in _object(fields.get("joints")).items() if isinstance(j, dict)}
-        rep, dominant = fields.get("rep"), fields.get("dominant_issue")
-        return cls(rep=rep if isinstance(rep, int) and not isinstance(rep, bool) else None,
-                   tempo=_real(fields.get("tempo")) or 0.0,
-                   dominant_issue=dominant if isinstance(dominant, str) else None,
-                   duration_s=_real(fields.get("duration_s")), joints=joints)
+        flagged = fields.get("flagged")
+        shares = {g: v for g, v in _object(fields.get("group_red_share")).items() if _real(v) is not None}
+        return cls(rep=_count(fields.get("rep")), tempo=_real(fields.get("tempo")) or 0.0,
+                   dominant_issue=_text(fields.get("dominant_issue")), duration_s=_real(fields.get("duration_s")),
+                   joints=joints, user=_text(fields.get("user")), exercise=_text(fields.get("exercise")),
+                   frames=_count(fields.get("frames")), too_fast=fields.get("too_fast") is True,
+                   flagged=tuple(f for f in flagged if isinstance(f, str)) if isinstance(flagged, list) else (),
+                   group_red_share=shares)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"event": self.NAME, "rep": self.rep, "user": self.user, "exercise": self.exercise,
+                "frames": self.frames, "duration_s": self.duration_s, "tempo": self.tempo, "too_fast": self.too_fast,
+                "joints": {name: {"mean_error_px": j.mean_error_px, "red_fraction": j.red_fraction}
+                           for name, j in self.joints.items()},
+                "flagged": list(self.flagged), "group_red_share": dict(self.group_red_share),
+                "dominant_issue": self.dominant_issue}
 
 
 @dataclass(frozen=True)
@@ -223,11 +248,18 @@ class EnrollmentDone:
     triggered: Any = None  # whether Algorithm 2's trigger would have asked for it
     first_frame_d_pose_px: Any = None
     profile_saved: bool = False
+    user: str | None = None
+    exercise: str | None = None
     NAME: ClassVar[str] = "enrollment_done"
 
     @classmethod
-    def from_fields(cls, fields: dict[str, Any]) -> "EnrollmentDone":
-        return cls(fields.get("triggered"), fields.get("first_frame_d_pose_px"), bool(fields.get("profile_saved")))
+    def from_fields(cls, fields: dict[str, Any]) -> EnrollmentDone:
+        return cls(fields.get("triggered"), fields.get("first_frame_d_pose_px"), bool(fields.get("profile_saved")),
+                   _text(fields.get("user")), _text(fields.get("exercise")))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"event": self.NAME, "user": self.user, "exercise": self.exercise, "triggered": self.triggered,
+                "first_frame_d_pose_px": self.first_frame_d_pose_px, "profile_saved": self.profile_saved}
 
 
 @dataclass(frozen=True)
@@ -238,13 +270,27 @@ class Selected:
     learning_needed: bool = False
     first_frame_d_pose_px: Any = None
     learning_rule: str | None = None
+    user: str | None = None  # the requester, None: anonymous
+    followed: str | None = None  # whose subnodes, None: the parent trajectory
+    exercise: str | None = None
+    mode: str | None = None
+    seq: int | None = None  # of the pose the selection was made on
+    max_joint_px: float | None = None
+    scale: float | None = None  # the person's standing height over the trajectory's
     NAME: ClassVar[str] = "selected"
 
     @classmethod
-    def from_fields(cls, fields: dict[str, Any]) -> "Selected":
-        rule = fields.get("learning_rule")
+    def from_fields(cls, fields: dict[str, Any]) -> Selected:
         return cls(fields.get("learning_needed") is True, fields.get("first_frame_d_pose_px"),
-                   rule if isinstance(rule, str) else None)
+                   _text(fields.get("learning_rule")), _text(fields.get("user")), _text(fields.get("followed")),
+                   _text(fields.get("exercise")), _text(fields.get("mode")), _count(fields.get("seq")),
+                   _real(fields.get("max_joint_px")), _real(fields.get("scale")))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"event": self.NAME, "user": self.user, "followed": self.followed, "exercise": self.exercise,
+                "mode": self.mode, "seq": self.seq, "first_frame_d_pose_px": self.first_frame_d_pose_px,
+                "max_joint_px": self.max_joint_px, "learning_needed": self.learning_needed,
+                "learning_rule": self.learning_rule, "scale": self.scale}
 
 
 @dataclass(frozen=True)
@@ -252,11 +298,15 @@ class PersonLost:
     """``person_lost`` (every mode): no usable pose for ``seconds``."""
 
     seconds: float | None = None
+    mode: str | None = None
     NAME: ClassVar[str] = "person_lost"
 
     @classmethod
-    def from_fields(cls, fields: dict[str, Any]) -> "PersonLost":
-        return cls(_real(fields.get("seconds")))
+    def from_fields(cls, fields: dict[str, Any]) -> PersonLost:
+        return cls(_real(fields.get("seconds")), _text(fields.get("mode")))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"event": self.NAME, "seconds": self.seconds, "mode": self.mode}
 
 
 @dataclass(frozen=True)

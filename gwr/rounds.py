@@ -25,7 +25,7 @@ from gwr.feedback import red_joints, rescale
 from gwr.filters import filter_many
 from gwr.intake import _fast_pose, _Frame
 from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
-from gwr.messages import Feedback, MessageError, Pose
+from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.positioning import usable
 from gwr.rows import stack_rows
@@ -175,11 +175,11 @@ class PoseRounds:
                                          joint_px=OWN_BODY_JOINT_FACTOR * self.params.d_pose_px if own else None)
         logger.info("%s: following %s for %s (%s)", st.robot, chosen.user or "the parent trajectory",
                     st.exercise, reason)
-        self._emit(st, "selected", {
-            "user": st.user or None, "followed": chosen.user, "exercise": st.exercise, "mode": st.mode,
-            "seq": seq, "first_frame_d_pose_px": round(chosen.d_pose_px, 3),
-            "max_joint_px": round(chosen.max_joint_px, 3) if math.isfinite(chosen.max_joint_px) else None,
-            "learning_needed": bool(needed), "learning_rule": reason, "scale": round(st.scale, 4)})
+        self._emit(st, Selected(
+            user=st.user or None, followed=chosen.user, exercise=st.exercise, mode=st.mode,
+            seq=seq, first_frame_d_pose_px=round(chosen.d_pose_px, 3),
+            max_joint_px=round(chosen.max_joint_px, 3) if math.isfinite(chosen.max_joint_px) else None,
+            learning_needed=bool(needed), learning_rule=reason, scale=round(st.scale, 4)))
 
     def _score(self, items: list[tuple]) -> None:
         """Handle a run of poses round by round: each round tracked, scored in one batched
@@ -266,8 +266,8 @@ class PoseRounds:
         st.rep_so_far(f.raw, f.pose.stamp, u)
         if u.finished and u.rep is not None:
             st.stats["reps"] = f.reps
-            self._emit(st, "rep_done", {"rep": f.reps, "user": f.user, "exercise": st.exercise,
-                                        **st.rep_verdict(self.params, u.rep.tempo, f.thresholds)})
+            self._emit(st, RepDone.from_fields({"rep": f.reps, "user": f.user, "exercise": st.exercise,
+                                                **st.rep_verdict(self.params, u.rep.tempo, f.thresholds)}))
             st.rep = []
 
     # ------------------------------------------------------------------ enrolment
@@ -305,9 +305,9 @@ class PoseRounds:
             "event": "enrolled", "exercise": st.exercise, "triggered": result.triggered,
             "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3), "frames": int(len(frames))})
         saved = self.profiles.save(st.user)
-        self._emit(st, "enrollment_done", {
-            "user": st.user, "exercise": st.exercise, "triggered": result.triggered,
-            "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3), "profile_saved": saved})
+        self._emit(st, EnrollmentDone(
+            user=st.user, exercise=st.exercise, triggered=result.triggered,
+            first_frame_d_pose_px=round(result.first_frame_d_pose_px, 3), profile_saved=saved))
         st.reset("idle", st.user, st.exercise)
 
 

@@ -74,6 +74,9 @@ from gwr.messages import (
     ControlReply,
     ControlRequest,
     Event,
+    PersonLost,
+    Positioning,
+    ServiceEvent,
     key,
 )
 from gwr.positioning import check_positioning
@@ -397,21 +400,24 @@ class FeedbackService(PoseRounds):
                     if st.tracker is not None and st.tracker.in_rep:
                         logger.info("%s: rep in progress dropped (person lost)", st.robot)
                     st.forget_person()
-                    self._emit(st, "person_lost", {"seconds": round(now - st.last_seen, 3), "mode": st.mode})
+                    self._emit(st, PersonLost(seconds=round(now - st.last_seen, 3), mode=st.mode))
                 if (st.mode == "idle" and st.last_pose is not None
                         and now - st.last_pose[3] < LOST_AFTER_S
                         and now - st.last_positioning >= POSITIONING_PERIOD_S):
                     kp, width, height, _ = st.last_pose
                     st.last_positioning = now
-                    self._emit(st, "positioning", check_positioning(kp, width, height).to_dict())
+                    self._emit(st, Event(Positioning.NAME, check_positioning(kp, width, height).to_dict()))
 
-    def _emit(self, st: RobotState, name: str, fields: dict[str, Any]) -> None:
+    def _emit(self, st: RobotState, event: ServiceEvent | Event) -> None:
+        """Publish one of the contract's events (:mod:`gwr.messages`; ``positioning`` as the
+        :mod:`gwr.positioning` check writes it)."""
         keys = self._keys.get(st.robot)
         if keys is None:
             return  # removed meanwhile
-        self.bus.publish(keys["events"], Event(name, fields).to_dict())
+        payload = event.to_dict()
+        self.bus.publish(keys["events"], payload)
         st.stats["events_out"] += 1
-        logger.debug("%s: event %s", st.robot, name)
+        logger.debug("%s: event %s", st.robot, payload["event"])
 
 
 def _withdraw(handle: Any) -> None:
