@@ -39,6 +39,9 @@ bench: $(STAMP)
 	$(PY) bench/bench_pose.py
 	$(PY) bench/bench_camera.py
 	$(PY) bench/bench_record.py
+	$(PY) bench/bench_phase.py
+	$(PY) bench/bench_filter.py
+	$(PY) bench/bench_glass.py
 
 soak: $(STAMP)
 	$(PY) bench/soak.py --minutes 10
