@@ -129,6 +129,20 @@ class GrowingNetwork:
         self._target = np.zeros(self._nodes.shape[1:])  # (1 + K, dim): x(t) and C_k(t) side by side
         self._diff = np.empty_like(self._nodes)  # scratch for distances: no allocation per step
         self._norms = np.empty(self._nodes.shape[:2])
+        # A step touches the BMU and its neighbours together, laid out as [b, n_1, n_2, ...]: the
+        # slots (a buffer sliced to the neighbourhood) and, position by position, ε of Eq.
+        # (update_node) and τ·κ, τ of Eq. (habituation), ε_b / τ_b first and ε_n / τ_n after.
+        cap = self._nodes.shape[0]
+        self._hood = np.empty(cap + 1, dtype=np.intp)
+        self._rates = self._per_position(p.epsilon_b, p.epsilon_n, cap)
+        self._tau_kappa = self._per_position(p.tau_b * p.kappa, p.tau_n * p.kappa, cap)
+        self._tau = self._per_position(p.tau_b, p.tau_n, cap)
+
+    @staticmethod
+    def _per_position(bmu: float, neighbour: float, cap: int) -> np.ndarray:
+        out = np.full(cap + 1, neighbour)
+        out[0] = bmu
+        return out
 
     @property
     def weights_(self) -> np.ndarray:
@@ -148,7 +162,8 @@ class GrowingNetwork:
         return int(self.alive_.sum())
 
     # ----------------------------------------------------------------- one step
-    def global_context(self, prev_bmu: int | None, x: np.ndarray | None = None) -> np.ndarray:
+    def global_context(self, prev_bmu: int | None, x: np.ndarray | None = None, *,
+                       out: np.ndarray | None = None) -> np.ndarray:
         """``C_k(t) = β·c_{b,k} + (1−β)·c_{b,k−1}`` of the previous BMU, ``c_{b,0} = w_b``.
 
         Algorithm 1's "update global context" line (docs/design.md, resolution 3), computed before
@@ -156,14 +171,19 @@ class GrowingNetwork:
         activation: the sample ``x`` is its own context, as if the sequence started at rest. The
         zeros of an "empty" context would favour the nodes whose contexts have the smallest norm,
         and the first frame's BMU, a trajectory's step 0, would be an arbitrary node.
+        ``out`` (K, dim) receives the result (training writes it into its target, no allocation).
         """
         block = self._nodes
+        if out is None:
+            out = np.empty((block.shape[1] - 1, block.shape[2]))
         if prev_bmu is None:
-            k, dim = block.shape[1] - 1, block.shape[2]
-            return np.zeros((k, dim)) if x is None else np.broadcast_to(np.asarray(x, np.float64), (k, dim)).copy()
+            out[...] = 0.0 if x is None else x
+            return out
         node = block[prev_bmu]  # rows: w_b = c_{b,0}, c_{b,1}, ..., c_{b,K}
         beta = self.params_.beta
-        return beta * node[1:] + (1.0 - beta) * node[:-1]
+        np.multiply(node[1:], beta, out=out)
+        out += (1.0 - beta) * node[:-1]
+        return out
 
     def distances(self, x: np.ndarray, C: np.ndarray) -> np.ndarray:
         """Eq. (distance) for every slot in use; ``inf`` for dead slots."""
@@ -171,14 +191,21 @@ class GrowingNetwork:
         return self._distances_to(target)
 
     def _distances_to(self, target: np.ndarray) -> np.ndarray:
+        """Eq. (distance) to ``target`` (1 + K, dim) = x(t), C_1..C_K(t) for the slots in use.
+
+        The squared norms are ``vecdot(d, d)``, the dot product ``np.linalg.norm`` takes of one
+        vector, so every node's ``‖x − w_j‖`` and ``‖C_k − c_{j,k}‖`` is bitwise what a per-node
+        loop computes.
+        """
         h = self._high
         if self._diff.shape != self._nodes.shape:  # the node block was replaced by hand
             self._derive()
         diff, norms = self._diff[:h], self._norms[:h]
-        np.subtract(self._nodes[:h], target, out=diff)
-        np.einsum("ikj,ikj->ik", diff, diff, out=norms)
+        diff[...] = target  # a broadcast copy then a flat subtraction: faster than a broadcasting one
+        np.subtract(self._nodes[:h], diff, out=diff)
+        np.vecdot(diff, diff, out=norms)
         np.sqrt(norms, out=norms)
-        d = norms @ self._alpha
+        d = np.dot(norms, self._alpha)
         d[~self.alive_[:h]] = np.inf  # dead slots never win
         return d
 
@@ -198,29 +225,37 @@ class GrowingNetwork:
         p = self.params_
         target = self._target
         target[0] = x
-        target[1:] = self.global_context(prev_bmu, x)
+        self.global_context(prev_bmu, x, out=target[1:])
         d = self._distances_to(target)
         b, s = self._best_two(d)
         if not learn:
             return b
         # Edge between BMU and second BMU, age 0. Resolution: the age is reset whenever b and s
         # fire together (Marsland's GWR and the public toolboxes), not only when the edge is new.
+        edges = self.edges_
         self._connect(b, s)
         activity = math.exp(-float(d[b]))  # Eq. (activity)
-        if activity < p.a_t and self.habituation_[b] < p.h_t and self._n_alive < p.max_nodes:
+        insert = activity < p.a_t and self.habituation_[b] < p.h_t and self._n_alive < p.max_nodes
+        if insert:
             r = self._insert(target, b)
-            self.edges_[b, s] = self.edges_[s, b] = NO_EDGE
+            edges[b, s] = edges[s, b] = NO_EDGE
             self._connect(r, b)
             self._connect(r, s)
-            neighbours = np.nonzero(self.edges_[b] >= 0)[0]
-        else:
-            neighbours = np.nonzero(self.edges_[b] >= 0)[0]
-            self._update(target, b, neighbours)
-        # Age the edges ending in the BMU (resolution 6: only those, every step).
-        self.edges_[b, neighbours] += 1
-        self.edges_[neighbours, b] += 1
-        self._habituate(b, neighbours)
-        self._prune(b, neighbours)
+        row = edges[b]  # a view: the BMU's edge ages
+        linked = row >= 0
+        neighbours = linked.nonzero()[0]
+        hood = self._hood[: neighbours.size + 1]  # [b, neighbours...]
+        hood[0] = b
+        hood[1:] = neighbours
+        h = self.habituation_[hood]
+        if not insert:
+            self._update(target, hood, h)
+        # Age the edges ending in the BMU (resolution 6: only those, every step); the age matrix
+        # is symmetric, so the BMU's column is its aged row.
+        row += linked
+        edges[:, b] = row
+        self._habituate(hood, h)
+        self._prune(b, row)
         return b
 
     def _insert(self, target: np.ndarray, b: int) -> int:
@@ -237,40 +272,43 @@ class GrowingNetwork:
         self.n_insertions_ += 1
         return r
 
-    def _update(self, target: np.ndarray, b: int, neighbours: np.ndarray) -> None:
+    def _update(self, target: np.ndarray, hood: np.ndarray, h: np.ndarray) -> None:
         """Eq. (update_node) with the sign of docs/design.md resolution 1: ``Δw = ε·h·(x − w)``.
 
-        Weight and contexts of the BMU and its neighbours move together (one block per node);
-        frozen nodes do not move.
+        ``hood`` is the BMU then its neighbours, ``h`` their habituation; ε is ε_b for the BMU and
+        ε_n for the neighbours. Weight and contexts of all of them move in one vectorised step
+        (one block per node); frozen nodes do not move (their rate is 0).
         """
-        p = self.params_
-        nodes, h, frozen = self._nodes, self.habituation_, self.frozen_
-        if not frozen[b]:
-            nodes[b] += (p.epsilon_b * h[b]) * (target - nodes[b])
-        if neighbours.size:
-            rate = p.epsilon_n * h[neighbours] * ~frozen[neighbours]
-            nodes[neighbours] += rate[:, None, None] * (target - nodes[neighbours])
+        rate = h * self._rates[: hood.size]
+        rate[self.frozen_[hood]] = 0.0
+        moved = self._nodes.take(hood, axis=0)
+        step = target - moved
+        step *= rate[:, None, None]
+        moved += step
+        self._nodes[hood] = moved
 
-    def _habituate(self, b: int, neighbours: np.ndarray) -> None:
+    def _habituate(self, hood: np.ndarray, h: np.ndarray) -> None:
         """Eq. (habituation): ``Δh = τ·κ·(1 − h) − τ`` with τ_b for the BMU, τ_n for neighbours.
 
+        ``hood`` is the BMU then its neighbours, ``h`` their habituation (updated in place).
         ``h' = h·(1 − τκ) + τ(κ − 1)`` stays within [0, 1] for τκ ≤ 1, so no clipping is needed;
         it decays towards ``1 − 1/κ``.
         """
-        p = self.params_
-        h = self.habituation_
-        h[b] += p.tau_b * p.kappa * (1.0 - h[b]) - p.tau_b
-        h[neighbours] += p.tau_n * p.kappa * (1.0 - h[neighbours]) - p.tau_n
+        m = hood.size
+        h += self._tau_kappa[:m] * (1.0 - h) - self._tau[:m]
+        self.habituation_[hood] = h
 
-    def _prune(self, b: int, neighbours: np.ndarray) -> None:
+    def _prune(self, b: int, ages: np.ndarray) -> None:
         """Remove the BMU's edges older than μ_age, then the nodes left without an edge.
 
-        Only the BMU's edges age, so only the BMU and its neighbours can become isolated; pinned
-        nodes (in a stored trajectory) are kept even when isolated (resolution 6).
+        ``ages`` is the BMU's row of edge ages (``-1`` where there is none). Only the BMU's
+        edges age, so only the BMU and its neighbours can become isolated; pinned nodes (in a
+        stored trajectory) are kept even when isolated (resolution 6).
         """
-        old = neighbours[self.edges_[b, neighbours] > self.params_.max_age]
-        if old.size == 0:
+        max_age = self.params_.max_age
+        if np.maximum.reduce(ages) <= max_age:
             return
+        old = np.flatnonzero(ages > max_age)
         self.edges_[b, old] = NO_EDGE
         self.edges_[old, b] = NO_EDGE
         candidates = np.concatenate(([b], old))
