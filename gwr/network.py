@@ -193,9 +193,9 @@ class GrowingNetwork:
     def _distances_to(self, target: np.ndarray) -> np.ndarray:
         """Eq. (distance) to ``target`` (1 + K, dim) = x(t), C_1..C_K(t) for the slots in use.
 
-        The squared norms are ``vecdot(d, d)``, the dot product ``np.linalg.norm`` takes of one
-        vector, so every node's ``‖x − w_j‖`` and ``‖C_k − c_{j,k}‖`` is bitwise what a per-node
-        loop computes.
+        Each squared norm is the difference's ``vecdot`` with itself, the dot product
+        ``np.linalg.norm`` takes of one vector, so every node's ``‖x − w_j‖`` and ``‖C_k − c_{j,k}‖``
+        is bitwise what a per-node loop calling ``np.linalg.norm`` computes.
         """
         h = self._high
         if self._diff.shape != self._nodes.shape:  # the node block was replaced by hand
