@@ -98,6 +98,12 @@ def test_a_second_run_redoes_nothing_and_a_changed_input_redoes_its_sequences(ti
     assert "(3 rendered and estimated" in capsys.readouterr().out.splitlines()[-1]
 
 
+def finished(out: Path) -> list[Path]:
+    """The sequence files of the sequences moved into place (not those still being written under
+    the partial folder, which a kill leaves behind to be done again)."""
+    return [p for p in out.rglob(SEQUENCE_FILE) if PARTIAL_DIR not in p.relative_to(out).parts]
+
+
 @needs_mediapipe
 def test_an_interrupted_run_keeps_its_whole_sequences_and_the_next_one_resumes(tmp_path, capsys):
     out = tmp_path / "ds"
@@ -107,12 +113,12 @@ def test_an_interrupted_run_keeps_its_whole_sequences_and_the_next_one_resumes(t
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": "."})
     try:
         deadline = time.monotonic() + 120
-        while not list(out.rglob(SEQUENCE_FILE)) and time.monotonic() < deadline and proc.poll() is None:
+        while not finished(out) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait()
-    done = {str(p.parent.relative_to(out)) for p in out.rglob(SEQUENCE_FILE)}
+    done = {str(p.parent.relative_to(out)) for p in finished(out)}
     assert 1 <= len(done) < 4 and not (out / MANIFEST_FILE).exists()
     kept = {d: (out / d / SEQUENCE_FILE).stat().st_mtime_ns for d in done}
     assert main(args) == 0
