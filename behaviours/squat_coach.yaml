@@ -52,6 +52,7 @@ triggers:
 # The questions transitions may ask; the session implements each as a method or property.
 conditions:
   is_positioned: the person is fully in the frame right now
+  in_view: every joint of the person is in the frame right now, though they may stand off-centre or turned
   needs_enrollment: the user has no stored subnodes yet (first visit)
   issue_found: a joint was an issue in coaching.correct_after repetitions in a row
   praise_due: coaching.praise_every repetitions in a row without an issue
@@ -85,12 +86,15 @@ states:
         description: the tablet mirrors the camera; the person steps until no keypoint is cut off
         say: position
         gesture: frame
-        timeout: {seconds: 20, trigger: timeout}
+        timeout: {seconds: 12, trigger: timeout}
         "on":
           positioned:
             - {to: enrollment, if: needs_enrollment}
             - exercise
-          timeout: positioning          # repeat the hint
+          timeout:                      # after one hint, whoever is wholly in view is coached where they stand
+            - {to: enrollment, if: [in_view, needs_enrollment]}
+            - {to: exercise, if: in_view}
+            - positioning               # cut off: repeat the hint
           person_lost: waiting
 
       enrollment:

@@ -40,6 +40,7 @@ class Perception:
 
     visible: bool = False
     positioned: bool = False
+    in_view: bool = False  # every joint in the frame on the latest verdict (framed well or not)
     moves: list[str] = field(default_factory=list)  # the latest verdict's directions
     last_offset: float | None = None
 
@@ -48,6 +49,7 @@ class Perception:
         if len(event.missing) > N_JOINTS - MIN_USABLE_JOINTS:
             return None
         previous, self.last_offset = self.last_offset, event.offset
+        self.in_view = not event.missing
         steady = event.offset is not None and previous is not None and abs(event.offset - previous) <= STEADY_OFFSET
         ok = event.ok and (steady or self.positioned)
         self.moves = list(event.moves)
@@ -63,5 +65,5 @@ class Perception:
 
     def lost(self) -> None:
         """Nobody visible any more."""
-        self.visible = self.positioned = False
+        self.visible = self.positioned = self.in_view = False
         self.last_offset = None

@@ -138,6 +138,12 @@ class CoachSession:
         return self.person.positioned
 
     @property
+    def in_view(self) -> bool:
+        """Every joint of the person is in the frame (the latest verdict), though perhaps not where
+        the positioning check would have them: after a hint, they are coached where they stand."""
+        return self.person.in_view
+
+    @property
     def needs_enrollment(self) -> bool:
         """The user has no stored profile yet."""
         enrolled = self._enrolled() if callable(self._enrolled) else self._enrolled

@@ -82,7 +82,7 @@ def test_a_done_trigger_the_state_does_not_answer_is_reported(tmp_path):
 
 def test_a_model_with_an_entry_hook_for_no_state_is_refused_when_the_machine_is_built():
     class Renamed:
-        is_positioned = needs_enrollment = issue_found = praise_due = all_reps_done = False
+        is_positioned = in_view = needs_enrollment = issue_found = praise_due = all_reps_done = False
 
         def on_enter_session_stretch(self) -> None:  # no such state in the behaviour
             pass

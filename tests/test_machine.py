@@ -20,7 +20,7 @@ class FakeSession:
     def __init__(self, reps: int = 4, issue_at: int | None = 2, praise_at: int | None = 3) -> None:
         self.reps, self.issue_at, self.praise_at = reps, issue_at, praise_at
         self.count = 0
-        self.is_positioned = False
+        self.is_positioned = self.in_view = False
         self.needs_enrollment = True
         self.entered: list[tuple[str, str | None, str | None]] = []
         self.enter_hooks: list[str] = []
@@ -176,7 +176,7 @@ def test_declared_interface_lists_own_and_inherited_triggers():
 
 def test_model_missing_a_condition_is_refused():
     class Incomplete:
-        is_positioned = needs_enrollment = praise_due = all_reps_done = False
+        is_positioned = in_view = needs_enrollment = praise_due = all_reps_done = False
     with pytest.raises(ValueError, match="issue_found"):
         CoachMachine(Incomplete(), load_behaviour())
 

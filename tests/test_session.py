@@ -310,6 +310,22 @@ def test_walking_through_the_tolerance_is_not_yet_positioned():
     run(main())
 
 
+@pytest.mark.parametrize("missing, then", [([], "session_enrollment"), (["LAnkle", "LBigToe"], "session_positioning")])
+def test_after_a_hint_a_person_wholly_in_view_is_coached_where_they_stand(missing, then):
+    """Turned a little and off-centre, but every joint seen: after the hint's timeout the session goes
+    on (a person who cannot or will not move is coached all the same); a body cut off is asked again."""
+    async def main():
+        async with Harness(enrolled=False, reps=10) as h:
+            h.service.emit("positioning", ok=False, move=["turn left"], centre={"offset": 0.03},
+                           joints={"missing": missing})
+            await settle(h.session)
+            assert h.session.machine.state == "session_positioning"
+            h.session.enqueue("timeout")  # the state's timer
+            await settle(h.session)
+            assert h.session.machine.state == then
+    run(main())
+
+
 def test_positioning_of_an_empty_picture_does_not_count_as_a_person():
     async def main():
         async with Harness(reps=10) as h:
