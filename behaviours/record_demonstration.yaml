@@ -35,6 +35,7 @@ triggers:
 # The questions transitions may ask; the recording implements each.
 conditions:
   is_positioned: the person is framed well right now
+  in_view: every joint of the person is in the frame right now, though they may stand off-centre or turned
   demo_started: the expert has stood still and the demonstration is being recorded
   all_reps_done: coaching.reps repetitions were found
   no_reps: no complete repetition was found
@@ -74,7 +75,9 @@ states:
           positioned:
             - {to: demonstrate, if: demo_started}
             - still
-          timeout: positioning          # repeat the hint
+          timeout:                      # after one hint, an expert wholly in view is recorded where they stand
+            - {to: still, if: in_view}
+            - positioning               # cut off: repeat the hint
 
       still:
         description: the expert stands still, so that Pepper knows their standing pose

@@ -110,6 +110,8 @@ class RecordingSession:
         self.demo = LiveDemonstration(DemonstrationParams())
         self.count = 0
         self.visible = self.positioned = False
+        self.placed = False  # framed well, or wholly in view when the positioning hint gave up
+        self._in_view = False  # every joint in the frame on the latest pose
         self.moves: list[str] = []
         self.states: list[str] = []
         self.said: list[str] = []
@@ -133,6 +135,10 @@ class RecordingSession:
     @property
     def is_positioned(self) -> bool:
         return self.positioned
+
+    @property
+    def in_view(self) -> bool:
+        return self._in_view
 
     @property
     def demo_started(self) -> bool:
@@ -206,15 +212,16 @@ class RecordingSession:
                 self.enqueue("person_seen")
             verdict = check_positioning(keypoints, FRAME_WIDTH, FRAME_HEIGHT)
             self.moves = verdict.moves
+            self._in_view = not verdict.missing
             self._framed = self._framed + 1 if verdict.ok else 0
             if self._framed >= POSITIONED_FRAMES and not self.positioned:
-                self.positioned = True
+                self.positioned = self.placed = True
                 self.enqueue("positioned")
         elif self.visible and stamp - self._last_seen > LOST_AFTER_S:
-            self.visible = self.positioned = False
+            self.visible = self.positioned = self.placed = self._in_view = False
             self._framed = 0
             self.enqueue("person_lost")
-        if self._judging or not (self.demo.started or "recording" in self.machine.answers() and self.positioned):
+        if self._judging or not (self.demo.started or "recording" in self.machine.answers() and self.placed):
             return
         async with self._recording:
             was = self.demo.started
@@ -252,6 +259,9 @@ class RecordingSession:
     def on_enter_recording_positioning(self) -> None:
         if self.positioned:
             self.enqueue("positioned")
+
+    def on_enter_recording_still(self) -> None:
+        self.placed = self.placed or self._in_view  # entered on the hint's timeout: recorded where they stand
 
     def on_enter_recording_demonstrate_rep(self) -> None:
         self.enqueue(self._next_rep)

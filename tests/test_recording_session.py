@@ -8,6 +8,7 @@ own stamps, and the reps are judged by the real :func:`gwr.demonstration.analyse
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -33,7 +34,8 @@ def judge(steady: np.ndarray):
 
 
 async def _run(keypoints: np.ndarray, stamps: np.ndarray, *, reps: int = 3, language: str | None = None,
-               touch_at: float | None = None) -> tuple[RecordingSession, FakeRobot]:
+               touch_at: float | None = None,
+               each: Callable[[RecordingSession], None] | None = None) -> tuple[RecordingSession, FakeRobot]:
     robot = FakeRobot()
     await robot.connect()
     session = RecordingSession(load_behaviour(record_behaviour_path()), robot, judge, reps=reps,
@@ -43,6 +45,8 @@ async def _run(keypoints: np.ndarray, stamps: np.ndarray, *, reps: int = 3, lang
         if running.done():
             break
         await session.pose(kp, float(t))
+        if each is not None:
+            each(session)
         if touch_at is not None and t >= touch_at:
             robot.touch()
             touch_at = None
@@ -79,6 +83,23 @@ def test_three_reps_are_counted_aloud_then_the_verdict_and_goodbye() -> None:
     assert session.result is not None and len(session.result.reps) >= 3
     methods = robot.methods()
     assert methods.index("show_tablet") < methods.index("say") and methods[-1] == "hide_tablet"
+
+
+def test_an_expert_wholly_in_view_but_off_centre_is_recorded_where_they_stand_after_a_hint() -> None:
+    perf = perform("01", "correct", SQUATS, seed=1)
+    off_centre = perf.keypoints.copy()
+    off_centre[..., 0] += 70.0  # about half a metre to the side, every joint still in the frame
+    timed_out = []
+
+    def hint_timer(session: RecordingSession) -> None:
+        if session.states[-1:] == ["recording_positioning"] and not timed_out:
+            timed_out.append(True)
+            session.enqueue("timeout")  # the positioning state's timer
+
+    session, _ = asyncio.run(_run(off_centre, perf.stamps, each=hint_timer))
+    assert timed_out and not session.positioned  # never framed well
+    assert session.states.index("recording_positioning") < session.states.index("recording_still")
+    assert session.count == 3 and session.states[-3:] == ["consistent", "farewell", "idle"], session.states
 
 
 def test_a_head_touch_after_one_rep_ends_it_with_one_rep() -> None:
