@@ -29,6 +29,7 @@ from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
 from gwr.filters import OneEuroFilter, pooled_noise_floor, smooth_sequence
 from gwr.params import GWRParams
 from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, refine
+from gwr.positioning import confident
 from gwr.scoring import frame_errors, timing_tolerance
 from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
@@ -108,13 +109,15 @@ class RobotState:
         before, self.before_control = self.before_control, []
         if not before or not self.still.frames:
             return
-        standing = np.median(np.stack([kp for kp, _ in before]), axis=0)
-        seen = (keypoints[:, 2] > 0) & (standing[:, 2] > 0)
+        standing = standing_pose(np.stack([kp for kp, _ in before]))
+        seen = confident(keypoints) & confident(standing)
         if not seen.any() or np.max(np.hypot(*(keypoints[seen, :2] - standing[seen, :2]).T)) > same_px:
             return  # another pose than before (another person, or the same standing otherwise)
         for kp, stamp in before[-self.still.frames:]:
             self.still.update(kp, stamp)
-        self.recent_raw.extend(before)
+        since = list(self.recent_raw)  # this pose (received after the control)
+        self.recent_raw.clear()
+        self.recent_raw.extend(before + since)  # in the order received: an enrolment starts with them
 
     def forget_person(self) -> None:
         """The person is gone (or a new start): select again on their next still frames."""

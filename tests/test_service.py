@@ -15,6 +15,7 @@ from gwr.body25 import INDEX, JOINTS
 from gwr.messages import Feedback, key
 from gwr.params import GWRParams
 from gwr.positioning import check_positioning
+from gwr.live import RobotState
 from gwr.service import LOST_AFTER_S, FeedbackService
 from gwr.phase import PhaseReference
 from gwr.stillness import STILL_FRAMES, StillnessGate
@@ -240,6 +241,19 @@ def test_a_person_who_stood_still_before_the_enroll_and_squats_at_once_is_enroll
     (selected,) = r1.named("selected")
     assert selected["mode"] == "enroll" and selected["seq"] == 11  # the first pose after the control
     assert len(r1.named("enrollment_done")) == 1
+
+
+def test_the_poses_from_before_a_control_come_first_in_the_persons_recent_poses() -> None:
+    """An enrolment starts with the person's recent poses: they must stay in the order received."""
+    standing = generate("04", "correct")[0]
+    st = RobotState("r1", still=StillnessGate())
+    for t in range(10):
+        st.recent_raw.append((standing, float(t)))
+    st.reset("enroll", "dee", "squat")
+    st.recent_raw.append((standing, 10.0))  # the first pose after the control, as the service keeps it
+    st.stood_before(standing, GWRParams().d_pose_px)
+    stamps = [t for _, t in st.recent_raw]
+    assert stamps == sorted(stamps) and stamps[-1] == 10.0 and len(stamps) == st.recent_raw.maxlen
 
 
 def test_poses_from_before_a_control_do_not_count_when_the_person_stands_otherwise(r1: Robot) -> None:
