@@ -29,11 +29,12 @@ from sim.dataset import generate
 WAIT_S = 10.0
 
 
-def wait_for(condition: Any, timeout: float = WAIT_S, what: str = "condition") -> None:
+def wait_for(condition: Any, timeout: float = WAIT_S, what: Any = "condition") -> None:
+    """Until ``condition()``; ``what`` (a text, or a callable giving one) says what was awaited."""
     deadline = time.monotonic() + timeout
     while not condition():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
+            raise AssertionError(f"timed out waiting for {what() if callable(what) else what}")
         time.sleep(0.01)
 
 
@@ -160,11 +161,15 @@ def test_contract_with_a_plain_zenoh_client_and_coach_serve_in_another_process(
         assert ask(session, "coach/r1/control", {"cmd": "start", "user": "", "exercise": "squat"})["ok"] is True
         assert ask(session, "coach/r1/control", {"cmd": "start", "exercise": "pushup"})["ok"] is False
         frames = generate("01", "arms")
+        # sent in a burst, so blocking on a full transmit queue (zenoh's default for a put drops
+        # there): every pose is to reach the service, which must answer each
+        block = zenoh.CongestionControl.BLOCK
         for i, kp in enumerate(frames, start=1):
-            session.put("coach/r1/pose", json.dumps(pose_payload(i, kp)).encode())
-        session.put("coach/r1/pose", b"not json")  # dropped by the service, which keeps running
-        session.put("coach/r1/pose", json.dumps(pose_payload(len(frames) + 1, frames[-1])).encode())
-        wait_for(lambda: len(feedback) == len(frames) + 1, what="feedback")
+            session.put("coach/r1/pose", json.dumps(pose_payload(i, kp)).encode(), congestion_control=block)
+        session.put("coach/r1/pose", b"not json", congestion_control=block)  # dropped by the service, which keeps running
+        session.put("coach/r1/pose", json.dumps(pose_payload(len(frames) + 1, frames[-1])).encode(),
+                    congestion_control=block)
+        wait_for(lambda: len(feedback) == len(frames) + 1, what=lambda: f"feedback ({len(feedback)} of {len(frames) + 1})")
         with lock:
             got = list(feedback)
         assert [f["seq"] for f in got] == list(range(1, len(frames) + 2))
