@@ -54,7 +54,9 @@ def two_sessions() -> Iterator[tuple[ZenohBus, ZenohBus]]:
     server = ZenohBus(default_config())
     client = None
     try:
-        client = ZenohBus(default_config(connect=server.locators()))
+        # the client sends its poses in a burst: they block on a full transmit queue rather than
+        # being dropped there (a robot's stream at 30 fps drops stale poses), so each is answered
+        client = ZenohBus(default_config(connect=server.locators()), blocking_kinds=("events", "feedback", "pose"))
         yield server, client
     finally:
         if client is not None:
@@ -82,7 +84,7 @@ def test_service_and_client_in_two_sessions_of_one_process(two_sessions: tuple[Z
         frames = np.concatenate([generate("01", "correct")] * 2)
         for i, kp in enumerate(frames, start=1):
             client.publish("coach/r1/pose", pose_payload(i, kp))
-        wait_for(lambda: len(feedback) == len(frames), what="feedback")
+        wait_for(lambda: len(feedback) == len(frames), what=lambda: f"feedback ({len(feedback)} of {len(frames)})")
         assert [f["seq"] for f in feedback] == list(range(1, len(frames) + 1))
         wait_for(lambda: len([e for e in events if e["event"] == "rep_done"]) == 2, what="rep_done")
     finally:
