@@ -79,19 +79,21 @@ class PhaseParams:
     p_restart: float = 1e-4
     leave_fraction: float = 0.2
     return_fraction: float = 0.1
+    close_fraction: float = 0.5
+    rest_s: float = 0.3
     max_gap_s: float = 1.0
 
     def check(self) -> "PhaseParams":
         if not isinstance(self.substeps, int) or not 1 <= self.substeps <= 16:
             raise ValueError(f"substeps={self.substeps!r} must be an integer in 1..16")
-        for name in ("max_tempo", "sigma_px", "cap_px", "max_gap_s", "min_range_px"):
+        for name in ("max_tempo", "sigma_px", "cap_px", "max_gap_s", "min_range_px", "rest_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
         for name in ("weight_floor", "p_wrap", "p_restart"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must lie in [0, 1)")
-        if not 0.0 < self.return_fraction <= self.leave_fraction < 1.0:
-            raise ValueError("need 0 < return_fraction <= leave_fraction < 1")
+        if not 0.0 < self.return_fraction <= self.leave_fraction <= self.close_fraction < 1.0:
+            raise ValueError("need 0 < return_fraction <= leave_fraction <= close_fraction < 1")
         return self
 
 
@@ -121,6 +123,7 @@ class PhaseReference:
     states : ndarray of shape (n_states,)   fractional steps of the grid
     leave_step, return_step : float         steps at ``return_fraction`` of the excursion (rep span)
     start_step, finish_step : float         steps at ``leave_fraction`` (rep start, tempo clock)
+    close_step : float                      the way up at ``close_fraction`` (a recording ending there)
     duration_s : float                      the expert's time between the two ``leave_fraction`` steps
     height_px : float                       body height at step 0
     """
@@ -155,6 +158,7 @@ class PhaseReference:
         self.leave_step = self._crossing(d, p.return_fraction, peak, down=True)
         self.finish_step = self._crossing(d_end, p.leave_fraction, peak, down=False)
         self.return_step = self._crossing(d_end, p.return_fraction, peak, down=False)
+        self.close_step = self._crossing(d_end, p.close_fraction, peak, down=False)
         self.duration_s = max(self.finish_step - self.start_step, 1.0) / self.fps
         self._start_region = np.flatnonzero(self.states <= self.leave_step)
         self._end_region = np.flatnonzero(self.states >= self.return_step)
@@ -166,6 +170,14 @@ class PhaseReference:
         self._start_mask = self.states <= self.leave_step
         self._around = np.arange(-p.substeps, p.substeps + 1)  # the states the phase is refined over
         self._end_mask = self.states >= self.return_step
+
+    def departures(self, displacement: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """How far observed poses (n, J, 2) with joints ``seen`` (n, J) are from the person's
+        standing pose, (n,) shares of the excursion, measured as the landmarks are (the mean over
+        parts of their joints' displacement, :class:`gwr.parts.PartObserver`); NaN where no joint is seen."""
+        norm = np.linalg.norm(displacement, axis=-1) * seen
+        moved = norm @ MEMBERS / np.maximum(seen @ MEMBERS, 1)
+        return np.where(seen.any(axis=-1), moved.mean(axis=-1) / self.excursion_px, np.nan)
 
     def _crossing(self, d: np.ndarray, fraction: float, peak: int, *, down: bool) -> float:
         """First state on the way down beyond ``fraction`` of the excursion from the start; on the
@@ -388,7 +400,8 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     n = len(kp)
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
-    costs = ref.costs(*PartObserver(standing, scale, ref.part_range).displacements(kp))
+    disp, seen, departure = PartObserver(standing, scale, ref.part_range).displacements(kp)
+    costs = ref.costs(disp, seen, departure)
     path = viterbi(ref, costs, t, ref._start_region)
     phase = ref.states[path]
     counter = RepCounter(ref)
@@ -396,7 +409,10 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     for i in range(n):
         counter.update(float(phase[i]), float(t[i]), i)
         in_rep[i] = counter.in_rep
-    counter.close(n - 1)
+    if counter.in_rep:  # the recording ends in a rep: how far back from their deepest pose the person came
+        away = ref.departures(disp[counter.first_frame:], seen[counter.first_frame:])
+        deepest = float(np.nanmax(away, initial=0.0))
+        counter.close(n - 1, float(away[-1]) / deepest if deepest > 0 else math.nan)
     for span in counter.spans:
         in_rep[span.start_frame:span.end_frame + 1] = True
     return Alignment(phase, counter.spans, in_rep, costs[np.arange(n), path])

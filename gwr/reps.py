@@ -3,8 +3,13 @@
 A rep starts when the phase passes the trajectory's ``start_step`` (``leave_fraction`` of its
 excursion from standing) and is done when it passes ``return_step`` (within
 ``return_fraction`` of its end pose) — or comes back to the start from past ``peak_step``, the
-deepest point (the way up near standing looks like the way down near it); its
-frames are those past ``leave_step``. Tempo is the expert's time between the two
+deepest point (the way up near standing looks like the way down near it), or rests
+(``rest_s`` without moving on by a step) past ``finish_step``: a person back up seldom stands
+exactly as the trajectory ends, and the path may hold just short of ``return_step`` until the
+next rep; the rep then ends where the rest began. Its frames are those past ``leave_step``. A
+recording that ends on a rep's way up past ``close_step`` (``close_fraction`` of the excursion
+from the end), or past the deepest point with the person back within ``close_fraction`` of
+their own deepest pose's distance from standing, counts that rep: it was cut as they stood up. Tempo is the expert's time between the two
 ``leave_fraction`` crossings (``duration_s``) over this rep's, crossing times interpolated
 between frames: 1.0 the expert's speed, 2.0 twice as fast.
 """
@@ -42,6 +47,7 @@ class RepCounter:
         self._prev: tuple[float, float] | None = None
         self._first_frame = -1
         self._t_start = self._t_finish = math.nan
+        self._rest: tuple[float, float, int] | None = None  # (phase, stamp, frame) the phase last moved on
 
     def _cross(self, level: float, phase: float, stamp: float) -> float:
         """Time the phase passed ``level`` between the previous frame and this one."""
@@ -71,7 +77,7 @@ class RepCounter:
             if phase <= ref.leave_step:
                 self._first_frame = -1
             if ref.start_step <= phase < ref.return_step and (self._prev is None or self._prev[0] < ref.start_step):
-                self.in_rep, started = True, True
+                self.in_rep, started, self._rest = True, True, None
                 self._t_start = self._cross(ref.start_step, phase, stamp)
                 if self._first_frame < 0:
                     self._first_frame = frame
@@ -80,8 +86,20 @@ class RepCounter:
                 self._t_finish = self._cross(ref.finish_step, phase, stamp)
             if phase >= ref.return_step:
                 finished = self._finish(phase, stamp, frame)
+            elif phase >= ref.finish_step:
+                finished = self._resting(phase, stamp, frame)
         self._prev = (phase, stamp)
         return started, finished, aborted
+
+    def _resting(self, phase: float, stamp: float, frame: int) -> bool:
+        """Past ``finish_step`` and short of ``return_step``: done once the phase has not moved on
+        by a step for ``rest_s``, on the frame the rest began."""
+        if self._rest is None or phase - self._rest[0] >= 1.0:
+            self._rest = (phase, stamp, frame)
+            return False
+        if stamp - self._rest[1] < self.ref.params.rest_s:
+            return False
+        return self._finish(*self._rest)
 
     def _finish(self, phase: float, stamp: float, frame: int) -> bool:
         """Close the rep in progress on ``frame``."""
@@ -92,12 +110,23 @@ class RepCounter:
         self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish,
                                   self.ref.duration_s / duration))
         self.in_rep = False
-        self._first_frame, self._t_finish = -1, math.nan
+        self._first_frame, self._t_finish, self._rest = -1, math.nan, None
         return True
 
-    def close(self, frame: int) -> bool:
-        """The recording ended: a rep past its way-up crossing (``finish_step``) counts as done."""
-        if self.in_rep and self._prev is not None and self._prev[0] >= self.ref.finish_step:
+    @property
+    def first_frame(self) -> int:
+        """The first frame of the rep in progress (-1 outside one)."""
+        return self._first_frame if self.in_rep else -1
+
+    def close(self, frame: int, returned: float = math.nan) -> bool:
+        """The recording ended: a rep on its way up past ``close_step`` counts as done, or past the
+        deepest point with the person's last pose ``returned`` to within ``close_fraction`` of
+        their deepest in this rep (distances from their standing pose: a phase that lags a pose
+        off the trajectory, as in a forward lean, still sees the person come back up)."""
+        if not self.in_rep or self._prev is None:
+            return False
+        phase, ref = self._prev[0], self.ref
+        if phase >= ref.close_step or (phase >= ref.peak_step and returned <= ref.params.close_fraction):
             return self._finish(*self._prev, frame)
         return False
 

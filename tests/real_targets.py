@@ -246,20 +246,22 @@ def demonstration_feedback(clip: str, attempts: dict[str, np.ndarray]) -> dict[s
 
 def check_forward_lean_against_demonstration(clip: str = HOME, lean_deg: float = LEAN_DEG) -> Result:
     """As :func:`check_forward_lean`, the reference the person's ``coach record`` demonstration of the
-    whole clip; rep 1 with 10 frames after it too (a recording cut on the rep's last annotated frame
-    stops just short of the demonstration's way-up crossing: no complete rep)."""
+    whole clip; rep 1 with 10 frames after it, and cut on its last annotated frame (one rep in each)."""
     c = load(clip)
     rep = c.rep_keypoints(1, lead_in=LEAN_LEAD_IN, tail=LEAN_LEAD_IN)
     standing = np.median(rep[:LEAN_LEAD_IN], axis=0)
     leaning = real_data.forward_lean(rep, lean_deg, real_data.measured_view(rep, standing), standing=standing)
-    got = demonstration_feedback(clip, {"lean": leaning, "control": rep})
+    cut = rep[:len(rep) - LEAN_LEAD_IN]  # the recording stops on the rep's last annotated frame
+    got = demonstration_feedback(clip, {"lean": leaning, "control": rep, "cut": cut})
     lean, control = got["lean"], got["control"]
     hit = [j for j in lean["flagged"] if j in TORSO_OR_HIPS]
-    ok = bool(hit) and len(control["reps"]) == len(lean["reps"]) == 1 and len(control["flagged"]) <= MAX_FLAGGED
+    ok = (bool(hit) and len(control["reps"]) == len(lean["reps"]) == len(got["cut"]["reps"]) == 1
+          and len(control["flagged"]) <= MAX_FLAGGED)
     return Result(f"visible forward lean flags the torso or the hips ({clip}, {lean_deg:g} deg, against the "
                   f"coach record demonstration, derived)", "pass" if ok else "fail",
                   f"leaning: {len(lean['flagged'])} joints flagged ({', '.join(lean['flagged']) or 'none'}), "
-                  f"{_rep_summary(lean)}; without the lean: {len(control['flagged'])} flagged, {_rep_summary(control)}",
+                  f"{_rep_summary(lean)}; without the lean: {len(control['flagged'])} flagged, {_rep_summary(control)}; "
+                  f"cut on the rep's last frame: {_rep_summary(got['cut'])}",
                   {"flagged": lean["flagged"], "torso_or_hips": hit, "control_flagged": control["flagged"],
                    "reps": lean["reps"], "control_reps": control["reps"]})
 

@@ -15,6 +15,7 @@ from gwr.body25 import JOINTS
 from gwr.filters import OneEuroFilter
 from gwr.parts import PartObserver, part_displacement
 from gwr.phase import PhaseReference, PhaseTracker, align, track_many
+from gwr.reps import RepCounter
 from gwr.subnode import SubnodeGWR
 from sim.avatars import make_avatar
 from sim.dataset import generate
@@ -129,6 +130,41 @@ def test_a_rep_broken_off_half_way_is_not_counted(model: SubnodeGWR) -> None:
     broken = np.concatenate((down, down[::-1], full.keypoints[:30]))
     score = model.score(broken)
     assert score.reps == [] and score.flagged == []
+
+
+@pytest.mark.parametrize("execution, lean", [("correct", 0.0), ("arms", 0.0), ("legs", 0.0), ("side", 0.0),
+                                           ("correct", 30.0)])
+@pytest.mark.parametrize("fps", [30.0, 10.0])
+def test_a_recording_cut_as_the_person_stands_up_counts_its_rep_and_one_cut_at_the_bottom_does_not(
+        model: SubnodeGWR, execution: str, lean: float, fps: float) -> None:
+    """A recording that stops 85 % of the way through its rep (on the way up): the rep is counted and
+    flagged as the whole rep is; stopped at the bottom, nothing is."""
+    perf = perform(EXPERT, execution, Variant("cut", lead_in_s=1.0, tail_s=0.5, fps=fps), seed=3, lean_deg=lean)
+    (start, end) = perf.reps[0]
+    whole = model.score(perf.keypoints, stamps=perf.stamps)
+    up = start + round(0.85 * (end - start)) + 1
+    cut = model.score(perf.keypoints[:up], stamps=perf.stamps[:up])
+    assert len(whole.reps) == len(cut.reps) == 1 and cut.flagged == whole.flagged
+    bottom = (start + end) // 2 + 1
+    assert model.score(perf.keypoints[:bottom], stamps=perf.stamps[:bottom]).reps == []
+
+
+def test_a_rest_just_short_of_the_trajectorys_end_ends_the_rep_where_the_rest_began() -> None:
+    """Back up in a pose a little off the trajectory's end, the path holds short of ``return_step``
+    until the next rep: the rep ends where the person stopped, not when they start again."""
+    ref = PhaseReference(generate(EXPERT, "correct")[..., :2], fps=30.0)
+    way = np.linspace(0.0, (ref.finish_step + ref.return_step) / 2, 60)  # down and up to just short of the end
+    rest = np.full(30, way[-1])  # a second's rest there
+    counter = RepCounter(ref)
+    ends = [i for i, p in enumerate(np.concatenate((way, rest))) if counter.update(float(p), i / 30.0, i)[1]]
+    rest_frames = round(ref.params.rest_s * 30.0)
+    assert ends == [len(way) - 1 + rest_frames] and counter.spans[0].end_frame == len(way) - 1
+    # a shorter stop on the way up does not end it: the rep ends at return_step
+    pause = np.full(rest_frames - 2, way[-1])
+    counter = RepCounter(ref)
+    phases = np.concatenate((way, pause, np.linspace(way[-1], ref.n_steps - 1, 5)))
+    ends = [i for i, p in enumerate(phases) if counter.update(float(p), i / 30.0, i)[1]]
+    assert len(ends) == 1 and phases[ends[0]] >= ref.return_step
 
 
 def test_frames_without_a_person_and_a_dropped_frame_do_not_lose_the_rep(model: SubnodeGWR) -> None:

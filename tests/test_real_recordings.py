@@ -365,9 +365,9 @@ def test_a_three_rep_recording_gives_three_reps_and_two_after_the_reference(name
     assert result.passed, result.detail
     for found, expected in zip(result.data["found"], result.data["expected"]):
         for (start, end), (a, b) in zip(found, expected):
-            assert a <= start <= a + 0.15 * (b - a + 1) and start < end  # each starts in the annotated rep
-    # (where they end is not asserted: subject 1's rep 2 runs on to frame 157, 25 frames into the
-    # standing pause, when the whole recording is the attempt; see tests/real_targets.py)
+            # each starts and ends within 15 % of the rep's length of its annotation (subject 1's rep 2
+            # holds just short of the trajectory's end through the standing pause: its rest ends it)
+            assert a <= start <= a + 0.15 * (b - a + 1) and b - 0.15 * (b - a + 1) <= end <= b + 2
 
 
 @pytest.mark.parametrize("name", list(real_targets.MOCAP_LEAN))
