@@ -50,6 +50,9 @@ class ServiceSlot(Protocol):
     async def down(self) -> None: ...
 
 
+CAMERA_BUFFER_S = 0.1  # real seconds a simulated camera frame may wait for the publisher before it is lost
+
+
 class SimClock:
     """Monotonic seconds running ``scale`` times faster than real time."""
 
@@ -57,7 +60,11 @@ class SimClock:
         self.scale, self._t0 = scale, time.monotonic()
 
     def __call__(self) -> float:
-        return (time.monotonic() - self._t0) * self.scale
+        return self.at(time.monotonic())
+
+    def at(self, monotonic: float) -> float:
+        """The simulated time at ``time.monotonic()`` reading ``monotonic``."""
+        return (monotonic - self._t0) * self.scale
 
 
 class PepperSlot:
@@ -106,19 +113,27 @@ class PepperSlot:
 
 async def publish_poses(bus: Any, robot_id: str, user: SimulatedUser, scenario: Scenario, clock: SimClock,
                         world: dict[str, Any]) -> None:
-    """Publish the user's keypoints at ``scenario.fps`` in simulated time (``world["poses_out"]`` counts)."""
+    """Publish the user's keypoints at ``scenario.fps`` in simulated time (``world["poses_out"]`` counts).
+
+    The user moves one frame a period, so each frame is stamped with the time it is due, as a
+    camera stamps the time it took a frame (stamped when sent, a starved machine's late burst of
+    frames read as a person moving faster); a frame more than ``CAMERA_BUFFER_S`` late is dropped,
+    as a camera whose reader fell behind loses frames (``world["poses_dropped"]`` counts), so the
+    frames sent keep pace with the wall clock (a person stepping out is away as long as scripted)."""
     pose_key = key(robot_id, "pose")
     period = 1.0 / (scenario.fps * scenario.time_scale)
-    loop = asyncio.get_running_loop()
-    next_at = loop.time()
+    due = time.monotonic()
     seq = 0
     while True:
         frame = user.next_frame()
-        bus.publish(pose_key, Pose.of(seq, clock(), frame, FRAME_WIDTH, FRAME_HEIGHT).to_dict())
+        if time.monotonic() - due <= CAMERA_BUFFER_S:
+            bus.publish(pose_key, Pose.of(seq, clock.at(due), frame, FRAME_WIDTH, FRAME_HEIGHT).to_dict())
+            world["poses_out"] = world.get("poses_out", 0) + 1
+        else:
+            world["poses_dropped"] = world.get("poses_dropped", 0) + 1
         seq += 1
-        world["poses_out"] = seq
-        next_at += period
-        await asyncio.sleep(max(0.0, next_at - loop.time()))
+        due += period
+        await asyncio.sleep(max(0.0, due - time.monotonic()))
 
 
 async def until(predicate: Callable[[], bool], timeout: float, step: float = 0.01,
