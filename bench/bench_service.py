@@ -60,6 +60,26 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds a process has used (user + system), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds of a process's threads (schedstat, ns), summed by name: ``python`` (every
+    Python thread: Python 3.11 names no thread) and zenoh's runtime (rx, tx, ...)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip().split("-")[0]
+            ns = int((task / "schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile
+            continue
+        out[name] = out.get(name, 0.0) + ns / 1e9
+    return out
+
+
 def pose_bytes(seq: int, kp: np.ndarray) -> bytes:
     return json.dumps({"seq": seq, "stamp": time.time(), "width": 480, "height": 320,
                        "keypoints": np.round(kp, 2).tolist()}).encode()
@@ -91,22 +111,13 @@ class Service:
             time.sleep(0.5)  # the routes (the echo has no token to wait for)
 
     def cpu_s(self) -> float:
-        """CPU seconds the subprocess has used (user + system), from /proc."""
-        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return process_cpu_s(self.proc.pid)
+
+    def cpu_by_process(self) -> dict[str, float]:
+        return {"echo" if self.echo else "service": self.cpu_s()}
 
     def thread_cpu_s(self) -> dict[str, float]:
-        """CPU seconds of the subprocess's threads (schedstat, ns), summed by name: ``python``
-        (every Python thread: Python 3.11 names no thread) and zenoh's runtime (rx, tx, ...)."""
-        out: dict[str, float] = {}
-        for task in Path(f"/proc/{self.proc.pid}/task").iterdir():
-            try:
-                name = (task / "comm").read_text().strip().split("-")[0]
-                ns = int((task / "schedstat").read_text().split()[0])
-            except (OSError, ValueError, IndexError):  # the thread ended meanwhile
-                continue
-            out[name] = out.get(name, 0.0) + ns / 1e9
-        return out
+        return thread_cpu_s(self.proc.pid)
 
     def _wait_tokens(self, robots: list[str]) -> None:
         # a liveliness subscriber with history (a liveliness get with hundreds of replies was seen
@@ -281,29 +292,37 @@ def profile_pose_path(model_path: Path, robots: int, frames: int, fps: float | N
                     "verdict arrays, rounding)"}
 
 
-def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float) -> dict[str, Any]:
+def bench_fleet(service: Any, robots: list[str], fps: float, seconds: float) -> dict[str, Any]:
+    """``service``: a :class:`Service` or anything with its ``session``, ``start``, ``cpu_s``,
+    ``cpu_by_process`` and ``thread_cpu_s`` (bench/bench_scaling.py's replicas). A pose answered
+    twice is a duplicate, one answered before an earlier one of its robot is reordered; this
+    process's CPU (the fleet: sending and receiving) is ``fleet_cpu_s``."""
     for r in robots:
         service.start(r)
     lock = threading.Lock()
     last_seq = dict.fromkeys(robots, -1)
     received = dict.fromkeys(robots, 0)
-    reordered = 0
+    reordered = duplicates = 0
+    last_at = 0.0
     sent_at: dict[tuple[str, int], float] = {}
     latencies: list[float] = []
 
     def on_feedback(sample: zenoh.Sample) -> None:
-        nonlocal reordered
+        nonlocal reordered, duplicates, last_at
         now = time.perf_counter()
         robot = str(sample.key_expr).split("/")[1]
         seq = orjson.loads(sample.payload.to_bytes())["seq"]
         with lock:
-            if seq <= last_seq[robot]:
+            t = sent_at.pop((robot, seq), None)
+            if t is None:  # every pose's send time is noted before its put: answered already
+                duplicates += 1
+                return
+            if seq < last_seq[robot]:
                 reordered += 1
             last_seq[robot] = seq
             received[robot] += 1
-            t = sent_at.pop((robot, seq), None)
-            if t is not None:
-                latencies.append((now - t) * 1e3)
+            last_at = now
+            latencies.append((now - t) * 1e3)
 
     # the feedback keys declared: zenoh caches the route of a declared key, and computes that of
     # any other key a wildcard subscriber receives sample by sample (~40 us each at 300 robots)
@@ -313,7 +332,8 @@ def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float)
     pubs = {r: service.session.declare_publisher(f"coach/{r}/pose", congestion_control=zenoh.CongestionControl.BLOCK)
             for r in robots}
     n_frames = round(fps * seconds)
-    cpu0, threads0 = service.cpu_s(), service.thread_cpu_s()
+    cpu0, threads0, procs0 = service.cpu_s(), service.thread_cpu_s(), service.cpu_by_process()
+    fleet_cpu0 = time.process_time()
     templates = [np.round(kp, 2).tolist() for kp in FRAMES]
     period = 1.0 / fps
     start = time.perf_counter()
@@ -343,16 +363,22 @@ def bench_fleet(service: Service, robots: list[str], fps: float, seconds: float)
         time.sleep(0.05)
     drain_s = time.perf_counter() - start
     cpu = service.cpu_s() - cpu0
+    fleet_cpu = time.process_time() - fleet_cpu0
     threads = {k: v - threads0.get(k, 0.0) for k, v in service.thread_cpu_s().items()}
+    procs = {k: round(v - procs0[k], 3) for k, v in service.cpu_by_process().items()}
     sub.undeclare()
     for p in pubs.values():
         p.undeclare()
     del declared  # kept until here; they go with the session
     got = sum(received.values())
     return {"robots": len(robots), "fps": fps, "seconds": seconds, "poses_sent": total,
-            "feedback_received": got, "dropped": total - got, "reordered": reordered,
-            "send_rate_per_s": total / send_s, "throughput_per_s": got / drain_s,
-            "late_frames_of_sender": late, "service_cpu_s": round(cpu, 3),
+            "feedback_received": got, "dropped": total - got, "reordered": reordered, "duplicates": duplicates,
+            "send_rate_per_s": total / send_s, "drain_s": round(drain_s, 2),
+            # over the time to the last feedback (not to the deadline, when one is missing)
+            "throughput_per_s": got / (last_at - start) if got else 0.0,
+            "robots_short": {r: c for r, c in received.items() if c < n_frames},
+            "late_frames_of_sender": late, "service_cpu_s": round(cpu, 3), "cpu_s_by_process": procs,
+            "fleet_cpu_s": round(fleet_cpu, 3),
             "poses_per_cpu_s": round(got / cpu, 1) if cpu > 0 else None,
             "cpu_us_per_pose_by_thread": {k: round(v / got * 1e6, 1) for k, v in
                                           sorted(threads.items(), key=lambda kv: -kv[1]) if got and v > 0},
