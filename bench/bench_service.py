@@ -509,7 +509,7 @@ def main() -> int:
         print(f"profile (CPU us/pose, {prof['robots_per_batch']} robot(s) a batch, {pacing}): total "
               f"{prof['cpu_us_per_pose_in_process']}: " + ", ".join(f"{k} {v}" for k, v in prof['stages_cpu_us_per_pose'].items()))
     print(f"fleet {fleet['robots']} robots x {fleet['fps']:g} fps: {fleet['feedback_received']}/"
-          f"{fleet['poses_sent']} feedback, {fleet['reordered']} reordered, "
+          f"{fleet['poses_sent']} feedback, {fleet['duplicates']} duplicates, {fleet['reordered']} reordered, "
           f"{fleet['throughput_per_s']:.0f}/s ({fleet['poses_per_cpu_s']} per CPU second of the service), "
           f"p50 {fleet['p50_ms']:.2f} ms, p99 {fleet['p99_ms']:.2f} ms; CPU us/pose by thread "
           f"{fleet['cpu_us_per_pose_by_thread']}")
