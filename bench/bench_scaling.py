@@ -204,7 +204,10 @@ class Replicas:
     def served(self, robots: list[str]) -> dict[str, Any]:
         """The robots each replica served (its owner tokens), and the robots not served by exactly
         one replica, or not by the one rendezvous hashing names."""
-        self._wait(lambda: all(len(self._owners.get(r, ())) == 1 for r in robots), 5.0, "one owner token per robot")
+        try:  # reported below when it does not come: a robot served twice or not at all
+            self._wait(lambda: all(len(self._owners.get(r, ())) == 1 for r in robots), 5.0, "one owner per robot")
+        except RuntimeError:
+            pass
         with self._lock:
             owners = {r: sorted(self._owners.get(r, ())) for r in robots}
         return {"robots_by_replica": {n: sum(1 for r in robots if owners[r] == [n]) for n in self.names},
