@@ -223,10 +223,12 @@ class Bus(ABC):
         return self._subscribe_decoded(sub, key_expr, _one_by_one(sub, callback), direct)
 
     def subscribe_batch(self, key_expr: str, callback: BatchCallback, *,
-                        direct: bool = False) -> Subscription:
+                        direct: bool = False, keep: Callable[[str], bool] | None = None) -> Subscription:
         """``callback([(key, payload), ...])`` with everything that arrived since the last call.
 
         With a loop, a burst becomes one call; without one (or ``direct``) each list has one item.
+        ``keep(key)`` False drops a sample before it is decoded (the poses of robots served
+        elsewhere, on a wildcard: a key check each, not a decode).
         """
         def deliver(items: list[tuple[str, Payload]]) -> None:
             try:
@@ -235,7 +237,7 @@ class Bus(ABC):
                 logger.exception("bus: batch callback on %s failed", key_expr)
 
         sub = self._new(f"batch subscriber {key_expr}")
-        return self._subscribe_decoded(sub, key_expr, deliver, direct)
+        return self._subscribe_decoded(sub, key_expr, deliver, direct, keep)
 
     def declare_queryable(self, key_expr: str, handler: Handler, *, may_decline: bool = False) -> Subscription:
         """Serve queries on ``key_expr`` with ``handler(key, request) -> reply``.
@@ -361,12 +363,14 @@ class Bus(ABC):
             self._declared.pop(sub, None)
 
     def _subscribe_decoded(self, sub: Subscription, key_expr: str, deliver: Callable[[list], None],
-                           direct: bool) -> Subscription:
+                           direct: bool, keep: Callable[[str], bool] | None = None) -> Subscription:
         inbox = _Inbox(None if direct else self._loop, deliver, sub)
 
         def on_samples(samples: list[tuple[str, bytes]]) -> None:
             items = []
             for key, data in samples:
+                if keep is not None and not keep(key):
+                    continue
                 try:
                     items.append((key, decode(data)))
                 except ValueError as exc:

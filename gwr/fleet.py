@@ -136,7 +136,8 @@ class Replica:
         self._handles.append(self.bus.declare_queryable(member, lambda _k, _r: {"ok": True, "replica": self.id,
                                                                                **self.identity}))
         self._handles.append(self.bus.declare_token(member))
-        self._handles.append(self.bus.subscribe_batch(f"{self.prefix}/*/pose", self._on_poses, direct=True))
+        self._handles.append(self.bus.subscribe_batch(f"{self.prefix}/*/pose", self._on_poses, direct=True,
+                                                      keep=self._keeps))
         self._handles.append(self.bus.declare_queryable(f"{self.prefix}/*/control", self._on_control,
                                                         may_decline=True))
         with self._lock:
@@ -201,6 +202,14 @@ class Replica:
             self._known.add(robot)
             if self.id in self._members:
                 self._settle(robot)
+
+    def _keeps(self, key: str) -> bool:
+        """Whether a pose is decoded here: its robot is served here (a robot first seen is settled
+        now). Every replica receives every pose; the others' cost a key check, not a decode."""
+        robot = key.rsplit("/", 2)[-2]
+        if robot not in self.owned:
+            self._discover(robot)
+        return robot in self.owned
 
     def _on_poses(self, burst: list[tuple[str, Any]]) -> None:
         """A burst of poses: those of the robots served here go to the service as one burst."""

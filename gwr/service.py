@@ -184,8 +184,8 @@ class FeedbackService(PoseRounds):
             # one subscription and one queryable for the whole fleet: one receiving thread, not one
             # per robot (300 threads fought over the GIL); a robot alone keeps to its own keys
             robot = next(iter(self.robots)) if len(self.robots) == 1 else "*"
-            self._handles.append(self.bus.subscribe_batch(key(robot, "pose", self.prefix), self._on_poses,
-                                                          direct=True))
+            self._handles.append(self.bus.subscribe_batch(key(robot, "pose", self.prefix), self._on_poses, direct=True,
+                                                          keep=lambda k: k.rsplit("/", 2)[-2] in self.robots))
             self._handles.append(self.bus.declare_queryable(key(robot, "control", self.prefix),
                                                             self._on_control, may_decline=True))
         for robot, keys in self._keys.items():

@@ -189,6 +189,30 @@ def test_callbacks_run_on_the_loop_thread_when_a_loop_is_given(make_buses):
     asyncio.run(scenario())
 
 
+def test_a_batch_subscriber_keeps_only_the_keys_it_is_asked_to_and_never_decodes_the_others(make_buses):
+    """A replica on ``coach/*/pose`` decodes its own robots' poses only: another robot's payload, even
+    one that is not JSON, is neither delivered nor counted as dropped."""
+    publisher, subscriber = make_buses(2)
+    other = key("r2", "pose")
+    received: list = []
+    asked: list[str] = []
+
+    def keep(k: str) -> bool:
+        asked.append(k)
+        return k == POSE
+
+    subscriber.subscribe_batch(key("*", "pose"), received.extend, direct=True, keep=keep)
+    route(publisher, POSE, received)
+    for seq in range(20):
+        raw_put(publisher, other, b"not json")
+        publisher.publish(other, {"seq": seq})
+        publisher.publish(POSE, {"seq": seq})
+    assert wait_for(lambda: len(real(received)) == 20)
+    assert wait_for(lambda: asked.count(other) == 40)
+    assert real(received) == [(POSE, {"seq": s}) for s in range(20)]
+    assert subscriber.dropped == 0
+
+
 def test_batch_subscriber_gets_a_queued_burst_in_order_in_one_or_two_calls(make_buses):
     async def scenario() -> None:
         publisher, subscriber = make_buses(2, loop=asyncio.get_running_loop())
