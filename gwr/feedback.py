@@ -39,13 +39,22 @@ ANCHOR_SCALE_PX = 3.0  # residual at which a foot counts half in the translation
 def _anchor_weights(m: np.ndarray) -> np.ndarray:
     """Per-frame weights (n, 25) summing to 1: the seen feet, or every seen joint when fewer than
     two feet are seen."""
+    if np.count_nonzero(m) == m.size:  # every joint seen (the usual frame): the weights worked out once
+        w = np.empty(m.shape)
+        w[:] = _ALL_SEEN_WEIGHTS
+        return w
     w = m * _FOOT_MASK
-    few = w.sum(axis=1) < 2
-    if few.any():
-        w[few] = m[few]
     total = w.sum(axis=1, keepdims=True)
+    few = total[:, 0] < 2
+    if np.count_nonzero(few):
+        w[few] = m[few]
+        total = w.sum(axis=1, keepdims=True)
     np.maximum(total, 1.0, out=total)
     return w / total
+
+
+# the weights of a frame with every joint seen: the feet, each 1/6 (a sum of ones is exact in any order)
+_ALL_SEEN_WEIGHTS = _FOOT_MASK / max(float(_FOOT_MASK.sum()), 1.0)
 
 
 def _translation_and_centre(observed: np.ndarray, m: np.ndarray, expected: np.ndarray,
@@ -63,7 +72,7 @@ def _translation_and_centre(observed: np.ndarray, m: np.ndarray, expected: np.nd
     t = np.einsum("nj,njc->nc", w, observed) - centre
     norm = np.sqrt(np.einsum("nc,nc->n", t, t))
     over = norm > max_shift_px
-    if over.any():
+    if np.count_nonzero(over):
         t[over] *= (max_shift_px / norm[over])[:, None]
     return t, centre
 
@@ -123,7 +132,8 @@ def joint_errors(observed: np.ndarray, expected: np.ndarray, params: GWRParams,
     diff = align(observed[..., :2], present, expected, params.max_shift_px, params.max_roll_deg, roll)
     diff -= expected
     err = np.sqrt(np.einsum("njc,njc->nj", diff, diff))
-    err[~present] = np.nan
+    if np.count_nonzero(present) < present.size:
+        err[~present] = np.nan
     return err
 
 

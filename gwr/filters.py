@@ -53,7 +53,7 @@ class FilterParams:
 
 def _alpha(cutoff_hz: np.ndarray | float, dt: float) -> np.ndarray | float:
     """Smoothing factor of a first-order low-pass at ``cutoff_hz`` for a step of ``dt`` s."""
-    tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff_hz))
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)  # a float stays one: the same number, without an array
     return 1.0 / (1.0 + tau / dt)
 
 
@@ -132,7 +132,7 @@ def _step(last_x: np.ndarray, last_dx: np.ndarray, xy: np.ndarray, present: np.n
 
     Element by element; where every joint is present and none fresh (the usual frame) the masks
     are skipped, the same numbers either way."""
-    if fresh.any():
+    if np.count_nonzero(fresh):
         f = fresh[..., None]
         x, dx = np.where(f, xy, last_x), np.where(f, 0.0, last_dx)
     else:
@@ -142,7 +142,7 @@ def _step(last_x: np.ndarray, last_dx: np.ndarray, xy: np.ndarray, present: np.n
     speed = np.sqrt((dx_new * dx_new).sum(axis=2))
     a = _alpha(p.min_cutoff_hz + p.beta * speed, dt[:, :, 0])[..., None]
     new_x = x + a * moved
-    if present.all():
+    if np.count_nonzero(present) == present.size:
         return new_x, dx_new, new_x
     keep = present[..., None]
     new_x = np.where(keep, new_x, last_x)

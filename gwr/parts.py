@@ -43,6 +43,12 @@ ANCHOR_OF = np.where(ON_FEET, 0, ANCHOR_USED.argmax(axis=1))  # (J,) the origin 
 PART_START = np.flatnonzero(np.r_[True, np.diff(PART) > 0])  # (P,) first joint of each part
 _FOOT = np.zeros(N_JOINTS, bool)
 _FOOT[list(FEET)] = True
+_FOOT_WEIGHT = _FOOT.astype(np.float64)  # a frame's anchor weights when every joint is seen
+_N_FEET = float(len(FEET))  # their sum (at least 1)
+PART_SIZE = np.add.reduceat(np.ones(len(JOINT)), PART_START)  # (P,) joints of each part
+N_ON_FEET = int(ON_FEET.sum())
+if not ON_FEET[:N_ON_FEET].all():
+    raise AssertionError("the phase joints measured from the feet come first")
 
 
 def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
@@ -112,30 +118,43 @@ def measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.nd
                                                                           np.ndarray]:
     """:func:`displacements`, and the number of seen joints of each part (m, P) it counts on the way."""
     o = observers[0]
-    if all(other is o for other in observers):  # a robot alone, or one person's frames: its arrays, broadcast
+    if len(observers) == 1 or all(other is o for other in observers):  # one person's frames: its arrays, broadcast
         st_xy, local, scale, part_range = o._st_xy, o._st_local, o.scale, o.part_range
     else:
         st_xy = np.stack([o._st_xy for o in observers])
         local = np.stack([o._st_local for o in observers])
         scale = np.array([o.scale for o in observers])[:, None, None]
         part_range = np.stack([o.part_range for o in observers])
+    m = len(keypoints)
     xy = keypoints[..., :2]
     present = keypoints[..., 2] > 0
-    feet = present & _FOOT
-    w = np.where((feet.sum(axis=1) >= 2)[:, None], feet, present).astype(np.float64)  # (m, 25)
+    # every joint seen (the usual frame): the masks and counts are known, the same numbers
+    whole = np.count_nonzero(present) == present.size
+    if whole:
+        w = np.empty((m, N_JOINTS))
+        w[:] = _FOOT_WEIGHT
+    else:
+        feet = present & _FOOT
+        w = np.where((feet.sum(axis=1) >= 2)[:, None], feet, present).astype(np.float64)  # (m, 25)
     d = xy - st_xy
-    t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1.0)[:, None]
+    t = _weighted(w, d) / (_N_FEET if whole else np.maximum(w.sum(axis=1), 1.0)[:, None])
     r = d - t[:, None]
     w = w / (1.0 + (r * r).sum(axis=2) / ANCHOR_SCALE_PX ** 2)
     t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
     anchor = xy[:, ANCHOR_OF]
-    anchor[:, ON_FEET] = t[:, None]
+    anchor[:, :N_ON_FEET] = t[:, None]
     disp = (xy[:, JOINT] - anchor - local) / scale
-    seen = present[:, JOINT] & (present[:, ANCHOR_OF] | ON_FEET)
-    disp[~seen] = 0.0
-    norm = np.sqrt((disp * disp).sum(axis=2))
-    count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
-    moved = np.add.reduceat(norm * seen, PART_START, axis=1) / np.maximum(count, 1)
+    if whole:
+        seen = np.ones((m, len(JOINT)), bool)
+        count = np.empty((m, len(PART_SIZE)))
+        count[:] = PART_SIZE
+        moved = np.add.reduceat(np.sqrt((disp * disp).sum(axis=2)), PART_START, axis=1) / count
+    else:
+        seen = present[:, JOINT] & (present[:, ANCHOR_OF] | ON_FEET)
+        disp[~seen] = 0.0
+        norm = np.sqrt((disp * disp).sum(axis=2))
+        count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
+        moved = np.add.reduceat(norm * seen, PART_START, axis=1) / np.maximum(count, 1)
     return disp, seen, np.minimum(moved / part_range, 1.0), count
 
 

@@ -54,7 +54,7 @@ from gwr.parts import (
     measure,
     part_displacement,
 )
-from gwr.phase_kernels import costs, joint_weights, predict, viterbi
+from gwr.phase_kernels import costs, joint_weights, move, spread_beliefs, viterbi
 from gwr.reps import RepCounter, RepSpan
 from gwr.rows import stack_rows
 
@@ -100,7 +100,7 @@ class PhaseParams:
 def interpolate(expected: np.ndarray, phase: np.ndarray | float) -> np.ndarray:
     """Poses of a trajectory (T, ...) at fractional steps ``phase`` (linear between steps)."""
     expected = np.asarray(expected, dtype=np.float64)
-    x = np.clip(np.asarray(phase, dtype=np.float64), 0.0, len(expected) - 1.0)
+    x = np.minimum(np.maximum(np.asarray(phase, dtype=np.float64), 0.0), len(expected) - 1.0)  # np.clip's
     lo = np.minimum(np.floor(x).astype(np.intp), len(expected) - 1)
     hi = np.minimum(lo + 1, len(expected) - 1)
     w = (x - lo).reshape(x.shape + (1,) * (expected.ndim - 1))
@@ -266,6 +266,7 @@ class PhaseTracker:
         self._dt = 0.0
         self._belief = np.zeros(reference.n_states)
         self._belief[reference._start_region] = 1.0 / len(reference._start_region)
+        self._spread: tuple[np.ndarray, np.ndarray] | None = None  # prepare_many's, for the next frame
 
     @property
     def reps(self) -> int:
@@ -296,7 +297,7 @@ class PhaseTracker:
 
     def _advance(self, belief: np.ndarray, phase: float) -> PhaseUpdate:
         """Take the new belief and phase; count reps."""
-        self._belief = belief
+        self._belief, self._spread = belief, None
         if self.counter.in_rep and phase > self.ref.leave_step:
             phase = max(phase, self.phase)  # never backward within a rep
         self.phase = phase
@@ -331,13 +332,13 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     bands = [t._tick(s) for t, s in zip(trackers, stamps)]
     disp, seen, departure, count = measure(keypoints, [t.observer for t in trackers])
     one = len(trackers) == 1
-    shared = all(r is ref0 for r in refs)  # one trajectory: its masks for every row, unstacked
-    belief = predict(stack_rows([t._belief for t in trackers]),
-                     ref0._start_mask[None] if shared else stack_rows([r._start_mask for r in refs]),
-                     ref0._end_mask[None] if shared else stack_rows([r._end_mask for r in refs]),
-                     float(len(ref0._start_region)) if shared else
-                     np.array([len(r._start_region) for r in refs], dtype=np.float64),
-                     bands[0] if bands.count(bands[0]) == len(bands) else np.array(bands), p.p_wrap, p.p_restart)
+    shared = one or all(r is ref0 for r in refs)  # one trajectory: its masks for every row, unstacked
+    if all(t._spread is not None for t in trackers):  # worked out after the last frame's feedback
+        spreads = [t._spread for t in trackers]
+        b, cs = stack_rows([s[0] for s in spreads]), stack_rows([s[1] for s in spreads])
+    else:
+        b, cs = spread_beliefs(refs, [t._belief for t in trackers])
+    belief = move(b, cs, bands[0] if bands.count(bands[0]) == len(bands) else np.array(bands))
     per_joint = joint_weights(seen, departure, ref0.informative[None] if shared else
                               stack_rows([r.informative for r in refs]), p.weight_floor, count)
     # the evidence only where the belief can be: states below SUPPORT of the largest are not weighed
@@ -362,10 +363,10 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
                 cost[chunk] = block
     lowest = np.where(support, cost, np.inf).min(axis=1, keepdims=True)
     # (lowest - cost) is -(cost - lowest) exactly; exp only where weighed (0 elsewhere, as belief * 0)
-    likelihood = np.exp((lowest - cost) / p.sigma_px, out=np.zeros_like(cost), where=support)
+    likelihood = np.exp((lowest - cost) / p.sigma_px, out=np.zeros(cost.shape), where=support)
     weighed = np.multiply(belief, likelihood, out=likelihood)
     total = weighed.sum(axis=1, keepdims=True)
-    posterior = np.divide(weighed, total, out=np.full_like(weighed, 1.0 / n), where=total > 0)
+    posterior = np.divide(weighed, total, out=np.full(weighed.shape, 1.0 / n), where=total > 0)
     # the maximum refined to a fraction of a step: the mean over its neighbourhood
     top = posterior.argmax(axis=1)
     reach = p.substeps
@@ -379,6 +380,19 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
         w = np.where(inside, posterior[np.arange(len(idx))[:, None], idx], 0.0)
         phases = ((w * states[idx]).sum(axis=1) / w.sum(axis=1)).tolist()
     return [t._advance(posterior[i], phases[i]) for i, t in enumerate(trackers)]
+
+
+def prepare_many(trackers: list[PhaseTracker]) -> None:
+    """Work out what each tracker's next frame needs of its belief alone (the band-free part of the
+    transition, :func:`gwr.phase_kernels.spread`) now, off the next frame's path to its feedback:
+    the live service calls it once a round's feedback is out. The same numbers as worked out then."""
+    groups: dict[tuple, list[PhaseTracker]] = {}
+    for t in trackers:
+        groups.setdefault((t.ref.n_states, t.ref.params), []).append(t)
+    for group in groups.values():
+        b, cs = spread_beliefs([t.ref for t in group], [t._belief for t in group])
+        for i, t in enumerate(group):
+            t._spread = (b[i], cs[i])
 
 
 @dataclass

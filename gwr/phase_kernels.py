@@ -10,7 +10,8 @@ other rows of the call: a robot tracked alone or among three hundred gets the sa
 
 - :func:`joint_weights`: each joint's share of a frame's cost;
 - :func:`costs`: the robust cost at every state of a trajectory (or at some states);
-- :func:`predict`: one transition of each belief, each with its own band;
+- :func:`predict`: one transition of each belief, each with its own band (:func:`spread`, the
+  part that does not depend on the band, then :func:`move`);
 - :func:`viterbi`: the most likely path of one recording's frames (offline, and a rep seen whole).
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gwr.parts import PART, PART_START
+from gwr.rows import stack_rows
 
 
 def joint_weights(seen: np.ndarray, departure: np.ndarray, informative: np.ndarray,
@@ -34,7 +36,7 @@ def joint_weights(seen: np.ndarray, departure: np.ndarray, informative: np.ndarr
         count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
     weight = np.where((count > 0) & informative, np.maximum(departure, weight_floor), 0.0)
     total = weight.sum(axis=1, keepdims=True)
-    share = np.divide(weight, np.maximum(count, 1) * total, out=np.zeros_like(weight), where=~(total <= 0))
+    share = np.divide(weight, np.maximum(count, 1) * total, out=np.zeros(weight.shape), where=~(total <= 0))
     return share[:, PART] * seen
 
 
@@ -59,7 +61,16 @@ def predict(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.
             bands: np.ndarray | int, p_wrap: float, p_restart: float) -> np.ndarray:
     """One transition of each belief (m, S): forward within its band (m,) states (an int: the same
     for every row), the standing end (``end`` (m, S), or (1, S) for every row) to the standing
-    start (``start``, ``n_start`` (m,) states), a rare restart. Sums (filtering)."""
+    start (``start``, ``n_start`` (m,) states), a rare restart. Sums (filtering): :func:`spread`
+    then :func:`move`."""
+    return move(*spread(belief, start, end, n_start, p_wrap, p_restart), bands)
+
+
+def spread(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.ndarray | float,
+           p_wrap: float, p_restart: float) -> tuple[np.ndarray, np.ndarray]:
+    """The part of :func:`predict` that does not depend on the band (the time to the next frame):
+    the beliefs (m, S) after the wrap and the restart, and their cumulative sums (m, S + 1). The
+    live tracker works it out once a frame's feedback is out, for the next frame."""
     b = belief.copy()
     wrapped = p_wrap * np.where(end, b, 0.0).sum(axis=1)
     np.multiply(b, 1.0 - p_wrap, out=b, where=end)
@@ -69,6 +80,25 @@ def predict(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.
     m, n = b.shape
     cs = np.zeros((m, n + 1))
     np.cumsum(b, axis=1, out=cs[:, 1:])
+    return b, cs
+
+
+def spread_beliefs(refs: list[Any], beliefs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`spread` of each belief (S,) along its reference's trajectory (a
+    :class:`gwr.phase.PhaseReference`; all with the same states and parameters)."""
+    ref0, p = refs[0], refs[0].params
+    shared = len(refs) == 1 or all(r is ref0 for r in refs)  # one trajectory: its masks for every row, unstacked
+    return spread(stack_rows(beliefs),
+                  ref0._start_mask[None] if shared else stack_rows([r._start_mask for r in refs]),
+                  ref0._end_mask[None] if shared else stack_rows([r._end_mask for r in refs]),
+                  float(len(ref0._start_region)) if shared else
+                  np.array([len(r._start_region) for r in refs], dtype=np.float64), p.p_wrap, p.p_restart)
+
+
+def move(b: np.ndarray, cs: np.ndarray, bands: np.ndarray | int) -> np.ndarray:
+    """The forward moves of :func:`predict` from :func:`spread`'s beliefs ``b`` (m, S) and their
+    cumulative sums ``cs`` (m, S + 1): each state the mean of the ``bands + 1`` states up to it."""
+    n = b.shape[1]
     if isinstance(bands, int):  # one band: its layout cached, the same numbers
         lo, overflow = _band_layout(n, bands)
         out = cs[:, 1:] - cs[:, lo]

@@ -75,7 +75,7 @@ def confident(keypoints: np.ndarray) -> np.ndarray:
 
 def usable(keypoints: np.ndarray) -> bool:
     """Enough confident joints to say a person is in view."""
-    return int(confident(keypoints).sum()) >= MIN_USABLE_JOINTS
+    return np.count_nonzero(confident(keypoints)) >= MIN_USABLE_JOINTS
 
 
 def usable_mask(poses: np.ndarray) -> np.ndarray:

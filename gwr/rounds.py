@@ -26,9 +26,9 @@ from gwr.filters import filter_many
 from gwr.intake import _fast_pose, _Frame
 from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
 from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
-from gwr.phase import PhaseReference, interpolate, track_many
+from gwr.phase import PhaseReference, interpolate, prepare_many, track_many
 from gwr.positioning import usable
-from gwr.rows import stack_rows
+from gwr.rows import round_to, stack_rows
 from gwr.scoring import candidate_phases, unlike_standing
 from gwr.stillness import update_many
 from gwr.subnode import learning_needed
@@ -89,7 +89,9 @@ class PoseRounds:
 
     def _after_round(self, frames: list[_Frame]) -> None:
         """What a round's feedback did not wait for, in pose order: the stillness gate of the
-        tracked robots, the wobble and thresholds, the rep in progress and its verdict, enrolment."""
+        tracked robots, the wobble and thresholds, the rep in progress and its verdict, enrolment;
+        and the part of each tracker's next step that its belief alone decides."""
+        prepare_many([f.state.tracker for f in frames if f.update is not None])
         later = [f for f in frames if f.mode != "idle" and not f.gated]
         # the wobble is measured on still frames outside reps only (RobotState.tracked): a frame
         # in a rep is taken into its gate's window without measuring its speed
@@ -200,9 +202,13 @@ class PoseRounds:
         phases = candidate_phases(np.array([f.phase for f in active]), tol)  # (k, n)
         k, n = phases.shape
         obs = rescale(stack_rows([f.keypoints for f in active]), np.array([f.scale for f in active]))
-        expected = np.empty((k, n, N_JOINTS, 2))
-        for rows in _same_trajectory(active):
-            expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
+        groups = _same_trajectory(active)
+        if len(groups) == 1:  # one trajectory (a robot alone): its poses at every row's phases
+            expected = interpolate(active[0].expected, phases)
+        else:
+            expected = np.empty((k, n, N_JOINTS, 2))
+            for rows in groups:
+                expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
         roll = np.array([f.roll for f in active] * k)
         errors = self.scorer(np.concatenate([obs] * k), expected.reshape((-1,) + expected.shape[2:]), self.params,
                              roll=roll)
@@ -211,8 +217,11 @@ class PoseRounds:
                                                           else f.thresholds for f in active]))
         present = ~np.isnan(errors)
         count = present.sum(axis=1)
-        d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
-        rounded = np.round(errors, 3).tolist()
+        if np.count_nonzero(present) == present.size:  # every joint seen: the masks change no number
+            d = errors.sum(axis=1) / count
+        else:
+            d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+        rounded = round_to(errors, 3).tolist()
         for i, f in enumerate(active):
             f.errors, f.red = errors[i], red[i]
             self._feedback(f, errors[i], red[i], rounded[i], float(d[i]), bool(count[i] == N_JOINTS))

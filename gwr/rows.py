@@ -3,6 +3,7 @@
 The feedback service runs each stage of its pose path on a round's robots at once (rows of one
 call); a robot alone is a batch of one, the latency's case, where ``np.stack`` costs more than the
 arithmetic. :func:`stack_rows` gives a read-only view then: callers must not write into the result.
+:func:`round_to` is ``np.round`` without its wrapper's cost, for the same reason.
 """
 from __future__ import annotations
 
@@ -20,4 +21,14 @@ def stack_rows(arrays: Sequence[np.ndarray]) -> np.ndarray:
     return np.stack(arrays)
 
 
-__all__ = ["stack_rows"]
+def round_to(values: np.ndarray, decimals: int) -> np.ndarray:
+    """``np.round(values, decimals)`` of a float array, ``decimals`` in 0..8 (powers of ten numpy tabulates): the arithmetic it does
+    (times 10**decimals, round half to even, divided back), the same numbers."""
+    factor = 10.0 ** decimals
+    out = np.multiply(values, factor)
+    np.rint(out, out=out)
+    out /= factor
+    return out
+
+
+__all__ = ["round_to", "stack_rows"]

@@ -158,3 +158,141 @@ def test_thresholds_kept_from_earlier_runs_are_the_ones_measured_afresh() -> Non
                 fresh.update_thresholds(params)
                 assert np.array_equal(kept.thresholds, fresh.thresholds)
     assert len(kept.noise_frames) == kept.noise_frames.maxlen
+
+
+# --------------------------------------------------------------------------- the live pose path
+def _frames(n: int, missing: float, seed: int) -> np.ndarray:
+    """Lifelike frames (n, 25, 3) with joints missing at random (``missing``: their share)."""
+    rng = np.random.default_rng(seed)
+    perf = perform(EXPERT, "arms", VARIANTS["three_reps"], seed=seed)
+    kp = perf.keypoints[rng.integers(0, len(perf.keypoints), n)].copy()
+    kp[..., :2] += rng.normal(0.0, 2.0, kp[..., :2].shape)
+    kp[..., 2] = np.where(rng.uniform(size=kp.shape[:2]) < missing, 0.0, kp[..., 2])
+    return kp
+
+
+def plain_measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.ndarray, ...]:
+    """gwr.parts.measure as it read before the shortcut for frames with every joint seen."""
+    from gwr.parts import _FOOT, ANCHOR_OF, JOINT, ON_FEET, PART_START, _weighted
+    o = observers[0]
+    if all(other is o for other in observers):
+        st_xy, local, scale, part_range = o._st_xy, o._st_local, o.scale, o.part_range
+    else:
+        st_xy = np.stack([o._st_xy for o in observers])
+        local = np.stack([o._st_local for o in observers])
+        scale = np.array([o.scale for o in observers])[:, None, None]
+        part_range = np.stack([o.part_range for o in observers])
+    xy = keypoints[..., :2]
+    present = keypoints[..., 2] > 0
+    feet = present & _FOOT
+    w = np.where((feet.sum(axis=1) >= 2)[:, None], feet, present).astype(np.float64)
+    d = xy - st_xy
+    t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1.0)[:, None]
+    r = d - t[:, None]
+    w = w / (1.0 + (r * r).sum(axis=2) / 3.0 ** 2)
+    t = _weighted(w, d) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
+    anchor = xy[:, ANCHOR_OF]
+    anchor[:, ON_FEET] = t[:, None]
+    disp = (xy[:, JOINT] - anchor - local) / scale
+    seen = present[:, JOINT] & (present[:, ANCHOR_OF] | ON_FEET)
+    disp[~seen] = 0.0
+    norm = np.sqrt((disp * disp).sum(axis=2))
+    count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
+    moved = np.add.reduceat(norm * seen, PART_START, axis=1) / np.maximum(count, 1)
+    return disp, seen, np.minimum(moved / part_range, 1.0), count
+
+
+@pytest.mark.parametrize("missing", [0.0, 0.03, 0.3])
+def test_part_displacements_of_frames_with_every_joint_seen_are_the_plain_ones(missing: float) -> None:
+    from gwr.parts import measure
+    ref = PhaseReference(generate(EXPERT, "correct")[..., :2])
+    kp = _frames(40, missing, seed=5)
+    alone = PartObserver(kp[0], 0.93, ref.part_range)
+    many = [PartObserver(k, s, ref.part_range) for k, s in zip(kp[::-1], np.linspace(0.9, 1.1, len(kp)))]
+    for rows, observers in ((kp[:1], [alone]), (kp, [alone] * len(kp)), (kp, many)):
+        for got, expected in zip(measure(rows, observers), plain_measure(rows, observers)):
+            assert got.dtype == expected.dtype and np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("missing", [0.0, 0.05, 0.5])
+def test_anchor_weights_of_frames_with_every_joint_seen_are_the_plain_ones(missing: float) -> None:
+    from gwr.feedback import _FOOT_MASK, _anchor_weights
+    m = (_frames(30, missing, seed=6)[..., 2] > 0).astype(np.float64)
+    w = m * _FOOT_MASK
+    few = w.sum(axis=1) < 2
+    w[few] = m[few]
+    total = np.maximum(w.sum(axis=1, keepdims=True), 1.0)
+    assert np.array_equal(_anchor_weights(m), w / total)
+    assert np.array_equal(_anchor_weights(m[:1]), (w / total)[:1])
+
+
+def test_a_trackers_transition_worked_out_after_the_feedback_is_the_one_worked_out_on_the_next_frame() -> None:
+    """prepare_many works out the band-free part of the next transition (spread) after a frame's
+    feedback; a tracker prepared after every frame and one never prepared follow the same beliefs,
+    alone and in a batch, whatever the time between frames (the band); and spread then move is the
+    transition as one function (written out here as it read)."""
+    from gwr.phase import PhaseTracker, prepare_many, track_many
+    from gwr.phase_kernels import _band_layout, move, spread
+    ref = PhaseReference(generate(EXPERT, "correct")[..., :2])
+    perf = perform(EXPERT, "legs", VARIANTS["everything"], seed=3)  # 12 fps, frames dropped
+    kp, stamps = perf.keypoints, perf.stamps
+    prepared = [PhaseTracker(ref, kp[0], 0.95) for _ in range(3)]
+    plain = [PhaseTracker(ref, kp[0], 0.95) for _ in range(3)]
+    for i in range(len(kp)):
+        rows = [kp[i], kp[max(i - 5, 0)], kp[i]]
+        times = [stamps[i], stamps[max(i - 5, 0)] + 0.01 * (i % 3), float(i) / 30.0]
+        if i % 4:  # one of the prepared robots alone now and then
+            a = track_many(prepared, np.stack(rows), times)
+        else:
+            a = track_many(prepared[:1], np.stack(rows[:1]), times[:1]) + track_many(prepared[1:], np.stack(rows[1:]), times[1:])
+        b = track_many(plain, np.stack(rows), times)
+        assert [u.phase for u in a] == [u.phase for u in b]
+        assert all(np.array_equal(x._belief, y._belief) for x, y in zip(prepared, plain))
+        prepare_many(prepared)
+    belief = np.stack([t._belief for t in plain])
+    for band in (1, 5, 6, 13):
+        b = belief.copy()
+        end, start = ref._end_mask[None], ref._start_mask[None]
+        p = ref.params
+        wrapped = p.p_wrap * np.where(end, b, 0.0).sum(axis=1)
+        np.multiply(b, 1.0 - p.p_wrap, out=b, where=end)
+        restart = p.p_restart * b.sum(axis=1)
+        b *= 1.0 - p.p_restart
+        np.add(b, ((wrapped + restart) / len(ref._start_region))[:, None], out=b, where=start)
+        cs = np.zeros((len(b), ref.n_states + 1))
+        np.cumsum(b, axis=1, out=cs[:, 1:])
+        lo, overflow = _band_layout(ref.n_states, band)
+        expected = (cs[:, 1:] - cs[:, lo]) / (band + 1)
+        expected[:, -1] += (b * overflow).sum(axis=1)
+        got = move(*spread(belief, start, end, float(len(ref._start_region)), p.p_wrap, p.p_restart), band)
+        assert np.array_equal(got, expected)
+
+
+def test_the_feedback_s_rounding_and_mean_are_numpy_s() -> None:
+    """round_to is np.round's arithmetic; a frame with every joint seen takes its mean error
+    without the masks, and interpolate clips the phase as np.clip does."""
+    from gwr.phase import interpolate
+    from gwr.rows import round_to
+    rng = np.random.default_rng(7)
+    for scale in (1e-4, 1.0, 30.0, 1e6):
+        x = rng.gamma(2.0, scale, (4000, 25))
+        x[::5] = np.round(x[::5], 4) + 0.0005  # halves at the third decimal
+        for decimals in (0, 3, 4):
+            assert np.array_equal(round_to(x, decimals), np.round(x, decimals))
+        count = (~np.isnan(x)).sum(axis=1)
+        plain = np.where(count > 0, np.where(~np.isnan(x), x, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
+        assert np.array_equal(x.sum(axis=1) / count, plain)
+    expected = generate(EXPERT, "correct")[..., :2]
+    phases = np.concatenate((rng.uniform(-3.0, len(expected) + 3.0, (3, 50)), [[0.0] * 50, [len(expected) - 1.0] * 50, [-0.0] * 50]))
+    x = np.clip(phases, 0.0, len(expected) - 1.0)
+    lo = np.minimum(np.floor(x).astype(np.intp), len(expected) - 1)
+    hi = np.minimum(lo + 1, len(expected) - 1)
+    w = (x - lo)[..., None, None]
+    assert np.array_equal(interpolate(expected, phases), (1.0 - w) * expected[lo] + w * expected[hi])
+
+
+def test_the_filters_smoothing_factor_of_a_float_cut_off_is_the_array_one() -> None:
+    from gwr.filters import _alpha
+    dt = np.random.default_rng(8).uniform(0.001, 1.0, (50, 1, 1))
+    for cutoff in (1.0, 1.2, 0.37, 7.0):
+        assert np.array_equal(_alpha(cutoff, dt), 1.0 / (1.0 + (1.0 / (2.0 * math.pi * np.asarray(cutoff))) / dt))
