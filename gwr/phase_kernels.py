@@ -34,10 +34,12 @@ def joint_weights(seen: np.ndarray, departure: np.ndarray, informative: np.ndarr
     (m, P): the seen joints of each part, when the caller has them (:func:`gwr.parts.measure`)."""
     if count is None:
         count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
-    weight = np.where((count > 0) & informative, np.maximum(departure, weight_floor), 0.0)
+    whole = np.count_nonzero(seen) == seen.size  # every joint seen: every count >= 1, the masks change no number
+    weight = np.where(informative if whole else (count > 0) & informative, np.maximum(departure, weight_floor), 0.0)
     total = weight.sum(axis=1, keepdims=True)
-    share = np.divide(weight, np.maximum(count, 1) * total, out=np.zeros(weight.shape), where=~(total <= 0))
-    return share[:, PART] * seen
+    share = np.divide(weight, (count if whole else np.maximum(count, 1)) * total, out=np.zeros(weight.shape),
+                      where=~(total <= 0))
+    return share[:, PART] if whole else share[:, PART] * seen
 
 
 def costs(tx: np.ndarray, ty: np.ndarray, disp: np.ndarray, per_joint: np.ndarray, cap_px: float) -> np.ndarray:

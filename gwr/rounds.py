@@ -46,6 +46,8 @@ class PoseRounds:
     def _rounds(self, items: list[tuple]) -> list[list[tuple]]:
         """A run of poses split into rounds, a round holding at most one pose per robot (the next
         pose of each): the robots of a round are independent, each robot's rounds in its order."""
+        if len(items) == 1:  # a pose alone (the latency's case)
+            return [items]
         rounds: list[list[tuple]] = []
         seen: dict[str, int] = {}
         for item in items:
@@ -73,7 +75,7 @@ class PoseRounds:
         for f in waiting:
             if f.state.before_control and f.usable:
                 f.state.stood_before(f.keypoints, self.params.d_pose_px)
-        for f, still in zip(waiting, update_many([f.state.still for f in waiting],
+        for f, still in zip(waiting, [] if not waiting else update_many([f.state.still for f in waiting],
                                                  [f.keypoints if f.usable else None for f in waiting],
                                                  [f.pose.stamp for f in waiting])):
             f.still, f.gated = still, True

@@ -47,7 +47,7 @@ def candidate_phases(phase: np.ndarray, tolerance: float | np.ndarray) -> np.nda
     (one number, or one per frame)."""
     phase = np.asarray(phase, dtype=np.float64)
     tol = np.asarray(tolerance, dtype=np.float64)
-    if not np.any(tol > 0):
+    if not np.count_nonzero(tol > 0):
         return phase[None]
     out = np.empty((3,) + phase.shape)
     np.subtract(phase, tol, out=out[0])

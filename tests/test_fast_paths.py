@@ -296,3 +296,20 @@ def test_the_filters_smoothing_factor_of_a_float_cut_off_is_the_array_one() -> N
     dt = np.random.default_rng(8).uniform(0.001, 1.0, (50, 1, 1))
     for cutoff in (1.0, 1.2, 0.37, 7.0):
         assert np.array_equal(_alpha(cutoff, dt), 1.0 / (1.0 + (1.0 / (2.0 * math.pi * np.asarray(cutoff))) / dt))
+
+
+@pytest.mark.parametrize("missing", [0.0, 0.05, 0.4])
+def test_joint_weights_of_frames_with_every_joint_seen_are_the_plain_ones(missing: float) -> None:
+    from gwr.parts import PART, PART_START, measure
+    from gwr.phase_kernels import joint_weights
+    ref = PhaseReference(generate(EXPERT, "correct")[..., :2])
+    kp = _frames(30, missing, seed=9)
+    _, seen, departure, count = measure(kp, [PartObserver(kp[0], 1.0, ref.part_range)] * len(kp))
+    informative = np.broadcast_to(ref.informative, departure.shape)
+    weight = np.where((count > 0) & informative, np.maximum(departure, 0.02), 0.0)
+    total = weight.sum(axis=1, keepdims=True)
+    share = np.divide(weight, np.maximum(count, 1) * total, out=np.zeros_like(weight), where=~(total <= 0))
+    expected = share[:, PART] * seen
+    assert np.array_equal(joint_weights(seen, departure, ref.informative[None], 0.02, count), expected)
+    assert np.array_equal(joint_weights(seen, departure, informative, 0.02), expected)
+    assert np.array_equal(np.add.reduceat(seen.astype(np.float64), PART_START, axis=1), count)
