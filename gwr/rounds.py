@@ -36,6 +36,9 @@ from gwr.subnode import learning_needed
 logger = logging.getLogger(__name__)
 
 ENROLL_TAIL_S = 0.4  # recorded after the enrolment rep ends, before it is learnt
+# robots in a round whose trackers' next transition is prepared once the feedback is out (the latency's
+# case); a larger round leaves it to the next round, where the beliefs are stacked once, not twice
+PREPARE_MAX_ROBOTS = 8
 OWN_BODY_JOINT_FACTOR = 2.0  # a user on their own subnodes is learnt again when a joint is this × d_t,pose off
 Scorer = Callable[..., np.ndarray]  # (observed, expected, params, *, roll) -> errors, like joint_errors
 
@@ -92,8 +95,10 @@ class PoseRounds:
     def _after_round(self, frames: list[_Frame]) -> None:
         """What a round's feedback did not wait for, in pose order: the stillness gate of the
         tracked robots, the wobble and thresholds, the rep in progress and its verdict, enrolment;
-        and the part of each tracker's next step that its belief alone decides."""
-        prepare_many([f.state.tracker for f in frames if f.update is not None])
+        and, in a small round, the part of each tracker's next step that its belief alone decides."""
+        tracked = [f.state.tracker for f in frames if f.update is not None]
+        if len(tracked) <= PREPARE_MAX_ROBOTS:
+            prepare_many(tracked)
         later = [f for f in frames if f.mode != "idle" and not f.gated]
         # the wobble is measured on still frames outside reps only (RobotState.tracked): a frame
         # in a rep is taken into its gate's window without measuring its speed
