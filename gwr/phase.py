@@ -382,18 +382,6 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     return [t._advance(posterior[i], phases[i]) for i, t in enumerate(trackers)]
 
 
-def prepare_many(trackers: list[PhaseTracker]) -> None:
-    """Work out what each tracker's next frame needs of its belief alone (the band-free part of the
-    transition, :func:`gwr.phase_kernels.spread`) now, off the next frame's path to its feedback:
-    the live service calls it once a round's feedback is out. The same numbers as worked out then."""
-    groups: dict[tuple, list[PhaseTracker]] = {}
-    for t in trackers:
-        groups.setdefault((t.ref.n_states, t.ref.params), []).append(t)
-    for group in groups.values():
-        b, cs = spread_beliefs([t.ref for t in group], [t._belief for t in group])
-        for i, t in enumerate(group):
-            t._spread = (b[i], cs[i])
-
 
 @dataclass
 class Alignment:

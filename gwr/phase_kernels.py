@@ -97,6 +97,20 @@ def spread_beliefs(refs: list[Any], beliefs: list[np.ndarray]) -> tuple[np.ndarr
                   np.array([len(r._start_region) for r in refs], dtype=np.float64), p.p_wrap, p.p_restart)
 
 
+def prepare_many(trackers: list[Any]) -> None:
+    """Work out what the next frame of each :class:`gwr.phase.PhaseTracker` needs of its belief
+    alone (the band-free part of the transition, :func:`spread`) now, off the next frame's path to
+    its feedback: the live service calls it once a round's feedback is out. The same numbers as
+    worked out then."""
+    groups: dict[tuple, list[Any]] = {}
+    for t in trackers:
+        groups.setdefault((t.ref.n_states, t.ref.params), []).append(t)
+    for group in groups.values():
+        b, cs = spread_beliefs([t.ref for t in group], [t._belief for t in group])
+        for i, t in enumerate(group):
+            t._spread = (b[i], cs[i])
+
+
 def move(b: np.ndarray, cs: np.ndarray, bands: np.ndarray | int) -> np.ndarray:
     """The forward moves of :func:`predict` from :func:`spread`'s beliefs ``b`` (m, S) and their
     cumulative sums ``cs`` (m, S + 1): each state the mean of the ``bands + 1`` states up to it."""

@@ -26,7 +26,8 @@ from gwr.filters import filter_many
 from gwr.intake import _fast_pose, _Frame
 from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
 from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
-from gwr.phase import PhaseReference, interpolate, prepare_many, track_many
+from gwr.phase import PhaseReference, interpolate, track_many
+from gwr.phase_kernels import prepare_many
 from gwr.positioning import usable
 from gwr.rows import round_to, stack_rows
 from gwr.scoring import candidate_phases, unlike_standing

@@ -231,8 +231,8 @@ def test_a_trackers_transition_worked_out_after_the_feedback_is_the_one_worked_o
     feedback; a tracker prepared after every frame and one never prepared follow the same beliefs,
     alone and in a batch, whatever the time between frames (the band); and spread then move is the
     transition as one function (written out here as it read)."""
-    from gwr.phase import PhaseTracker, prepare_many, track_many
-    from gwr.phase_kernels import _band_layout, move, spread
+    from gwr.phase import PhaseTracker, track_many
+    from gwr.phase_kernels import _band_layout, move, prepare_many, spread
     ref = PhaseReference(generate(EXPERT, "correct")[..., :2])
     perf = perform(EXPERT, "legs", VARIANTS["everything"], seed=3)  # 12 fps, frames dropped
     kp, stamps = perf.keypoints, perf.stamps
