@@ -205,22 +205,31 @@ def body_heights(poses: np.ndarray) -> np.ndarray:
     return np.where(present.sum(axis=-1) >= 2, bottom - top, 0.0)
 
 
+def _heights_over(poses: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heights (n,) of poses (n, 25, 2|3) and of ``reference`` (25, 2|3) over the joints both show.
+
+    Like for like: a person whose toes and heels are not seen (framed from the ankles up, or an
+    estimator that misses them) is not a person standing farther away."""
+    present = present_mask(poses) & present_mask(reference)
+    both = present.sum(axis=-1) >= 2
+    ys, ref_y = poses[..., 1], np.broadcast_to(reference[:, 1], present.shape)
+    ours = np.where(present, ys, -np.inf).max(axis=-1) - np.where(present, ys, np.inf).min(axis=-1)
+    theirs = np.where(present, ref_y, -np.inf).max(axis=-1) - np.where(present, ref_y, np.inf).min(axis=-1)
+    return np.where(both, ours, 0.0), np.where(both, theirs, 0.0)
+
+
 def body_scales(poses: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> np.ndarray:
     """:func:`body_scale` of each pose of (n, 25, 2|3) against one trajectory's first step: (n,)."""
-    ours, theirs = body_heights(poses), body_height(expected_first)
-    if theirs <= 0:
-        return np.ones(len(ours))
+    ours, theirs = _heights_over(np.asarray(poses, dtype=np.float64), np.asarray(expected_first, dtype=np.float64))
     limit = params.max_scale_change
-    return np.where(ours > 0, np.clip(ours / theirs, 1.0 - limit, 1.0 + limit), 1.0)
+    ok = (ours > 0) & (theirs > 0)
+    return np.where(ok, np.clip(ours / np.where(ok, theirs, 1.0), 1.0 - limit, 1.0 + limit), 1.0)
 
 
 def body_scale(standing: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
-    """The person's standing height over the trajectory's, within ``1 ± max_scale_change``."""
-    ours, theirs = body_height(standing), body_height(expected_first)
-    if ours <= 0 or theirs <= 0:
-        return 1.0
-    limit = params.max_scale_change
-    return float(np.clip(ours / theirs, 1.0 - limit, 1.0 + limit))
+    """The person's standing height over the trajectory's, within ``1 ± max_scale_change``, both
+    measured over the joints the person shows."""
+    return float(body_scales(np.asarray(standing, dtype=np.float64)[None], expected_first, params)[0])
 
 
 def rescale(observed: np.ndarray, scale: float | np.ndarray) -> np.ndarray:

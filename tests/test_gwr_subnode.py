@@ -323,3 +323,18 @@ def test_bad_attempts_are_refused(trained: SubnodeGWR) -> None:
 def test_params_default_to_the_papers_thresholds(trained: SubnodeGWR) -> None:
     assert trained.params_ == GWRParams().validate()
     assert (trained.params_.d_pose_px, trained.params_.d_learning_px) == (5.0, 15.0)
+
+
+def test_a_person_whose_toes_and_heels_are_not_seen_is_not_a_person_farther_away() -> None:
+    """Heights are compared over the joints the person shows: the same body framed from the
+    ankles up (or an estimator missing the small foot points) keeps scale 1."""
+    params = GWRParams()
+    X = generate("01", "correct")
+    unseen = X[0].copy()
+    unseen[[INDEX[n] for n in ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")], 2] = 0.0
+    assert body_scale(unseen, X[0, :, :2], params) == pytest.approx(1.0, abs=1e-12)
+    assert body_scale(X[0], X[0, :, :2], params) == 1.0
+    farther = X[0].copy()
+    farther[:, :2] = CENTRE + (farther[:, :2] - CENTRE) * 0.9
+    farther[[INDEX[n] for n in ("LHeel", "RHeel")], 2] = 0.0
+    assert body_scale(farther, X[0, :, :2], params) == pytest.approx(0.9, rel=1e-9)

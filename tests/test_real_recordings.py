@@ -254,6 +254,21 @@ def test_the_same_persons_rep_twice_as_fast_is_reported_faster(name: str) -> Non
     assert result.data["tempo_fast"] == pytest.approx(2 * result.data["tempo"], rel=0.1)
 
 
+@pytest.mark.parametrize("unseen", [("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel"),
+                                    ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel", "LAnkle",
+                                     "RAnkle")], ids=["no toes or heels", "no feet"])
+@pytest.mark.parametrize("name", [*CLIPS_WITH_REPS, real_targets.MOCAP_S01])
+def test_a_persons_own_rep_framed_without_their_feet_flags_nothing(name: str, unseen: tuple[str, ...]) -> None:
+    """The same rep with the foot points unseen in every frame (a camera framing from the ankles
+    up, an estimator that misses them): one rep, nothing flagged, the tempo unchanged."""
+    clip = load(name)
+    attempt = clip.rep_keypoints(1, lead_in=LEAD_IN)
+    attempt[:, [JOINTS.index(j) for j in unseen], 2] = 0.0
+    result = feedback(clip.rep_keypoints(1), attempt)
+    assert result["flagged"] == [] and len(result["reps"]) == 1, real_targets._rep_summary(result)
+    assert result["reps"][0]["tempo"] == pytest.approx(1.0, abs=0.06)
+
+
 @pytest.mark.parametrize("name", CLIPS_WITH_REPS)
 def test_every_complete_rep_of_a_real_recording_is_found_where_it_was_annotated(name: str) -> None:
     result = real_targets.check_reps_counted(name)
