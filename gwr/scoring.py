@@ -2,8 +2,10 @@
 
 The offline counterpart of the live service, with the same parts: the recording is smoothed
 (:func:`gwr.filters.smooth_sequence`), the person's standing pose taken from their first still
-frames (:func:`gwr.stillness.find_standing`), the trajectory to follow selected on it (Algorithm 2
-lines 1-2), each frame placed along it by the phase tracker (:func:`gwr.phase.align`), and every
+frames (:func:`gwr.stillness.find_standing`) and where they stand in the frame taken off beyond
+half the shift tolerance (:func:`placed`: a recording has no positioning check), the trajectory
+to follow selected on it (Algorithm 2 lines 1-2), each frame placed along it by the phase tracker
+(:func:`gwr.phase.align`), and every
 frame compared with the trajectory at its own phase, within ``timing_tolerance_steps``, after
 scaling the person's body height to the trajectory's (:func:`frame_errors`). Reps are judged one
 by one (:mod:`gwr.verdict`); frames before the first rep and after the last are compared but
@@ -21,6 +23,7 @@ from gwr.body25 import JOINTS
 from gwr.feedback import (
     body_scale,
     body_scales,
+    feet_translation,
     joint_errors,
     joint_thresholds,
     mean_error,
@@ -210,9 +213,16 @@ def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: s
 
 
 def unlike_standing(poses: np.ndarray, standing_like: np.ndarray, params: GWRParams) -> np.ndarray:
-    """Mean joint error (n,) of poses (n, 25, 3) from a standing pose, each scaled to its height."""
+    """Mean joint error (n,) of poses (n, 25, 3) from a standing pose, each scaled to its height and
+    wherever it stands in the frame (a shift beyond ``max_shift_px`` taken off first: this asks
+    whether the person stands, not where)."""
     like = np.broadcast_to(np.asarray(standing_like, dtype=np.float64)[:, :2], poses.shape[:-1] + (2,))
     scaled = rescale(poses, body_scales(poses, standing_like, params))
+    shift = feet_translation(scaled[..., :2], scaled[..., 2] > 0, like)
+    far = np.hypot(shift[:, 0], shift[:, 1]) > params.max_shift_px
+    if np.count_nonzero(far):
+        scaled = scaled.copy()
+        scaled[far, :, :2] -= shift[far, None]
     return np.nan_to_num(mean_error(joint_errors(scaled, like, params)), nan=np.inf)
 
 
@@ -231,14 +241,39 @@ def _noise(rec: Prepared, alignment: Alignment) -> np.ndarray:
     return np.where(np.isnan(noise), noise_floor(rec.window), noise)
 
 
+def placed(rec: Prepared, standing_like: np.ndarray, params: GWRParams) -> Prepared:
+    """A recording has no positioning check: where the person stands in the frame is not an error.
+    Their standing pose's offset from ``standing_like`` (25, 2|3), at the feet, beyond half the
+    shift tolerance (``max_shift_px``) is taken off every frame; within it each frame's alignment
+    absorbs it, as for a person the robot has placed."""
+    seen = rec.standing[:, 2] > 0
+    offset = feet_translation(rec.standing[None, :, :2], seen[None],
+                              np.asarray(standing_like, dtype=np.float64)[None, :, :2])[0]
+    norm, keep = float(np.hypot(*offset)), 0.5 * params.max_shift_px
+    if not norm > keep:
+        return rec
+    shift = offset * (1.0 - keep / norm)
+
+    def move(poses: np.ndarray) -> np.ndarray:
+        out = poses.copy()
+        out[..., :2] -= np.where(poses[..., 2:] > 0, shift, 0.0)
+        return out
+
+    logger.info("the person stands %.0f px from the reference's place: taken as where they stand", norm)
+    return Prepared(move(rec.keypoints), rec.times, rec.usable, rec.standing_frame, move(rec.window),
+                    move(rec.standing))
+
+
 def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: str | None = None, *,
                       stamps: np.ndarray | None = None, fps: float = 30.0,
                       flag_fraction: float = FLAG_FRACTION) -> SequenceScore:
     """Score a recorded attempt (n_frames, 25, 3) rep by rep (module docstring)."""
     params = model.params_
-    rec = prepare(X, stamps, fps, standing_like=model.reference_poses(exercise)[0], params=params)
+    parent_first = model.reference_poses(exercise)[0]
+    rec = placed(prepare(X, stamps, fps, standing_like=parent_first, params=params), parent_first, params)
     chosen = model.select(rec.window, exercise, user)
     expected = chosen.expected
+    rec = placed(rec, expected[0], params)
     scale = body_scale(rec.standing, expected[0], params)
     ref = PhaseReference(expected, fps=model.exercise_fps(exercise))
     alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
@@ -262,4 +297,4 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
 
 
 __all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
-           "flagged_joints", "frame_errors", "prepare", "score_performance", "unlike_standing"]
+           "flagged_joints", "frame_errors", "placed", "prepare", "score_performance", "unlike_standing"]

@@ -282,8 +282,13 @@ def test_arms_not_raised_still_flag_elbows_and_wrists_when_shifted_or_rolled(
 
 
 def test_the_tolerance_is_bounded(trained: SubnodeGWR) -> None:
-    assert trained.score(shifted(squat(EXPERT), 40, 0)).flagged != []
+    X = squat(EXPERT)
+    aside = X.copy()
+    aside[len(X) // 4:] = shifted(X[len(X) // 4:], 40, 0)  # a step aside once the squat is under way
+    assert trained.score(aside).flagged != []
     assert trained.score(rolled(squat(EXPERT), 12)).flagged != []
+    # where the whole recording stands in the frame is not an error: a recording has no positioning check
+    assert trained.score(shifted(X, 40, 0)).flagged == [] and trained.score(shifted(X, 8, 0)).flagged == []
 
 
 def test_a_differently_proportioned_user_is_adapted_to_through_subnodes(model: SubnodeGWR) -> None:

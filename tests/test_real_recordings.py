@@ -269,6 +269,20 @@ def test_a_persons_own_rep_framed_without_their_feet_flags_nothing(name: str, un
     assert result["reps"][0]["tempo"] == pytest.approx(1.0, abs=0.06)
 
 
+@pytest.mark.parametrize("shift", [(60.0, 0.0), (-45.0, 25.0)], ids=["60 px right", "45 px left, 25 px down"])
+@pytest.mark.parametrize("name", [*CLIPS_WITH_REPS, real_targets.MOCAP_S01])
+def test_a_persons_own_rep_recorded_elsewhere_in_the_frame_flags_nothing(name: str, shift: tuple) -> None:
+    """A recording has no positioning check: the same rep where the person stands farther along the
+    frame than the reference did gives the same verdict (nothing flagged, the same rep and tempo)."""
+    clip = load(name)
+    attempt = clip.rep_keypoints(1, lead_in=LEAD_IN)
+    moved = attempt.copy()
+    moved[..., :2] += np.where(moved[..., 2:] > 0, shift, 0.0)
+    here, there = feedback(clip.rep_keypoints(1), attempt), feedback(clip.rep_keypoints(1), moved)
+    assert there["flagged"] == [] and len(there["reps"]) == 1, real_targets._rep_summary(there)
+    assert there["reps"][0]["tempo"] == pytest.approx(here["reps"][0]["tempo"], abs=0.02)
+
+
 @pytest.mark.parametrize("name", CLIPS_WITH_REPS)
 def test_every_complete_rep_of_a_real_recording_is_found_where_it_was_annotated(name: str) -> None:
     result = real_targets.check_reps_counted(name)
