@@ -382,7 +382,6 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     return [t._advance(posterior[i], phases[i]) for i, t in enumerate(trackers)]
 
 
-
 @dataclass
 class Alignment:
     """The offline alignment of a recording to a trajectory."""

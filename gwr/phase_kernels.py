@@ -10,8 +10,8 @@ other rows of the call: a robot tracked alone or among three hundred gets the sa
 
 - :func:`joint_weights`: each joint's share of a frame's cost;
 - :func:`costs`: the robust cost at every state of a trajectory (or at some states);
-- :func:`predict`: one transition of each belief, each with its own band (:func:`spread`, the
-  part that does not depend on the band, then :func:`move`);
+- one transition of each belief, each with its own band: :func:`spread` (the wrap and the
+  restart, which do not depend on the band), then :func:`move` (forward within the band);
 - :func:`viterbi`: the most likely path of one recording's frames (offline, and a rep seen whole).
 """
 from __future__ import annotations
@@ -59,20 +59,13 @@ def costs(tx: np.ndarray, ty: np.ndarray, disp: np.ndarray, per_joint: np.ndarra
     return dx.sum(axis=2)
 
 
-def predict(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.ndarray | float,
-            bands: np.ndarray | int, p_wrap: float, p_restart: float) -> np.ndarray:
-    """One transition of each belief (m, S): forward within its band (m,) states (an int: the same
-    for every row), the standing end (``end`` (m, S), or (1, S) for every row) to the standing
-    start (``start``, ``n_start`` (m,) states), a rare restart. Sums (filtering): :func:`spread`
-    then :func:`move`."""
-    return move(*spread(belief, start, end, n_start, p_wrap, p_restart), bands)
-
-
 def spread(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.ndarray | float,
            p_wrap: float, p_restart: float) -> tuple[np.ndarray, np.ndarray]:
-    """The part of :func:`predict` that does not depend on the band (the time to the next frame):
-    the beliefs (m, S) after the wrap and the restart, and their cumulative sums (m, S + 1). The
-    live tracker works it out once a frame's feedback is out, for the next frame."""
+    """The first half of one transition of each belief (m, S), the part that does not depend on the
+    band (the time to the next frame): the standing end (``end`` (m, S), or (1, S) for every row)
+    to the standing start (``start``, ``n_start`` (m,) states) and a rare restart; the beliefs
+    after them and their cumulative sums (m, S + 1). The live tracker works it out once a frame's
+    feedback is out, for the next frame."""
     b = belief.copy()
     wrapped = p_wrap * np.where(end, b, 0.0).sum(axis=1)
     np.multiply(b, 1.0 - p_wrap, out=b, where=end)
@@ -112,8 +105,9 @@ def prepare_many(trackers: list[Any]) -> None:
 
 
 def move(b: np.ndarray, cs: np.ndarray, bands: np.ndarray | int) -> np.ndarray:
-    """The forward moves of :func:`predict` from :func:`spread`'s beliefs ``b`` (m, S) and their
-    cumulative sums ``cs`` (m, S + 1): each state the mean of the ``bands + 1`` states up to it."""
+    """The second half of a transition: forward within each row's band (m,) states (an int: the
+    same for every row) from :func:`spread`'s beliefs ``b`` (m, S) and their cumulative sums
+    ``cs`` (m, S + 1): each state the mean of the ``bands + 1`` states up to it (filtering)."""
     n = b.shape[1]
     if isinstance(bands, int):  # one band: its layout cached, the same numbers
         lo, overflow = _band_layout(n, bands)
