@@ -125,16 +125,80 @@ def joint_errors(observed: np.ndarray, expected: np.ndarray, params: GWRParams,
 
     ``observed`` is (n, 25, 3) with confidences (or (n, 25, 2), all present); ``expected`` (n, 25, 2).
     ``roll`` fixes the camera roll to undo (see :func:`sequence_roll`); per frame when None.
+    A frame with every joint seen and a known roll (the live service's frame) takes
+    :func:`_errors_every_joint_seen`, alone or in any batch, so its numbers never depend on the
+    frames it is scored with.
     """
     observed = np.asarray(observed, dtype=np.float64)
     expected = np.asarray(expected, dtype=np.float64)
     present = present_mask(observed)
+    if roll is not None and np.count_nonzero(present) == present.size:
+        return _errors_every_joint_seen(observed, expected, params.max_shift_px, roll)
+    seen = present.all(axis=1)
+    if roll is None or not seen.any():
+        return aligned_errors(observed, present, expected, params, roll)
+    rolls = np.broadcast_to(np.asarray(roll, dtype=np.float64), seen.shape)
+    err = np.empty(present.shape)
+    err[seen] = _errors_every_joint_seen(observed[seen], expected[seen], params.max_shift_px, rolls[seen])
+    err[~seen] = aligned_errors(observed[~seen], present[~seen], expected[~seen], params, rolls[~seen])
+    return err
+
+
+def aligned_errors(observed: np.ndarray, present: np.ndarray, expected: np.ndarray, params: GWRParams,
+            roll: np.ndarray | float | None) -> np.ndarray:
+    """:func:`joint_errors` of any frames: :func:`align`, then the distance per joint."""
     diff = align(observed[..., :2], present, expected, params.max_shift_px, params.max_roll_deg, roll)
     diff -= expected
     err = np.sqrt(np.einsum("njc,njc->nj", diff, diff))
     if np.count_nonzero(present) < present.size:
         err[~present] = np.nan
     return err
+
+
+_FOOT_SHARE = _ALL_SEEN_WEIGHTS  # (25,) the anchor weights of a frame with every joint seen
+_FOOT_SHARE_C = _FOOT_SHARE.astype(np.complex128)
+
+
+def _errors_every_joint_seen(observed: np.ndarray, expected: np.ndarray, max_shift_px: float,
+                             roll: np.ndarray | float) -> np.ndarray:
+    """:func:`align` and the distance for frames with every joint seen, in half the time.
+
+    The live service scores every pose of every robot, and a frame is 25 joints: the cost is the
+    number of numpy calls, not their size. With the image plane as complex numbers, the rigid
+    motion is one subtraction and one multiplication and the distance one ``abs``; and with every
+    joint seen the anchor weights are fixed. The same motion as :func:`align` (the feet's robust
+    shift, clamped; the roll about their weighted centre), equal to it within rounding.
+    """
+    n = len(expected)
+    both = np.empty((n, N_JOINTS, 4))  # per joint: observed - expected, then expected
+    np.subtract(observed[..., :2], expected, out=both[..., :2])
+    both[..., 2:] = expected
+    z = both.view(np.complex128)
+    dz, ez = z[..., 0], z[..., 1]
+    # the feet's shift, then one Cauchy reweighting of each foot by its residual (_translation_and_centre)
+    r = dz - (dz @ _FOOT_SHARE_C)[:, None]
+    a = np.abs(r)
+    a *= a
+    a *= 1.0 / ANCHOR_SCALE_PX ** 2
+    a += 1.0
+    w = _FOOT_SHARE / a
+    w /= w.sum(axis=1, keepdims=True)
+    shift_centre = np.matmul(w[:, None], both)[:, 0].view(np.complex128)  # (n, 2): the shift, the pivot
+    t, centre = shift_centre[:, 0], shift_centre[:, 1]
+    norm = np.abs(t)
+    over = norm > max_shift_px
+    if np.count_nonzero(over):
+        t[over] *= max_shift_px / norm[over]
+    # aligned - expected = R(observed - t - centre) + centre - expected, with f = expected - centre
+    f = ez - centre[:, None]
+    out = dz - t[:, None]
+    out += f
+    if np.ndim(roll) == 0:
+        out *= complex(np.cos(roll), -np.sin(roll))
+    else:
+        out *= np.exp(-1j * np.asarray(roll, dtype=np.float64))[:, None]
+    out -= f
+    return np.abs(out)
 
 
 def sequence_roll(first: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
