@@ -6,9 +6,10 @@ default epoch count:
 - training time of each variant (median of several fits), and in the same run the same
   training done by a plain per-node Python loop (:mod:`tests.naive_gwr`, the public toolboxes'
   style), as a ratio; the loop's node count and trajectory are checked against the fast one;
-- per-frame scoring latency: ``joint_errors`` on one frame, p50/p99 over many calls, the
-  first-frame ``select`` among the parent and several users' subnodes, and one batched call
-  over many robots;
+- per-frame scoring latency: ``joint_errors`` on one frame, p50/p99 over many calls, beside the
+  general alignment (the path of a frame with a joint missing) on the same frames, interleaved,
+  as a ratio; the first-frame ``select`` among the parent and several users' subnodes, and one
+  batched call over many robots;
 
 writes ``bench/results/gwr.json`` and prints a short summary. Targets (the issue): Subnode-GWR
 training under 0.2 s and at least 10× faster than the loop; one frame scored in under 100 µs p99.
@@ -33,7 +34,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 from gwr.episodic import EpisodicGWR  # noqa: E402
-from gwr.feedback import joint_errors, sequence_roll  # noqa: E402
+from gwr.feedback import aligned_errors, joint_errors, present_mask, sequence_roll  # noqa: E402
 from gwr.gamma import GammaGWR  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
 from gwr.subnode import SubnodeGWR  # noqa: E402
@@ -60,8 +61,8 @@ def summary(times: list[float]) -> dict[str, float]:
     return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "runs": len(times)}
 
 
-def latency_us(fn: Callable[[], Any], n: int, warmup: int = 50) -> dict[str, float]:
-    """p50/p99/max of single calls, in microseconds."""
+def latency_samples(fn: Callable[[], Any], n: int, warmup: int = 50) -> np.ndarray:
+    """The time of each of n single calls, in microseconds."""
     for _ in range(warmup):
         fn()
     samples = np.empty(n)
@@ -69,8 +70,18 @@ def latency_us(fn: Callable[[], Any], n: int, warmup: int = 50) -> dict[str, flo
         t0 = time.perf_counter_ns()
         fn()
         samples[i] = (time.perf_counter_ns() - t0) / 1e3
+    return samples
+
+
+def percentiles(samples: np.ndarray) -> dict[str, float]:
+    """p50/p99/max of call times in microseconds, and the number of calls."""
     return {"p50_us": float(np.percentile(samples, 50)), "p99_us": float(np.percentile(samples, 99)),
-            "max_us": float(samples.max()), "calls": n}
+            "max_us": float(samples.max()), "calls": len(samples)}
+
+
+def latency_us(fn: Callable[[], Any], n: int, warmup: int = 50) -> dict[str, float]:
+    """p50/p99/max of single calls, in microseconds."""
+    return percentiles(latency_samples(fn, n, warmup))
 
 
 def bench_training(X: np.ndarray, repeats: int, naive_repeats: int) -> dict[str, Any]:
@@ -123,8 +134,21 @@ def bench_scoring(X: np.ndarray, n_calls: int, n_users: int, n_robots: int) -> d
         obs, exp = frames[next(counter) % len(frames)]
         joint_errors(obs, exp, params, roll=roll)
 
+    def one_frame_general_path() -> None:
+        obs, exp = frames[next(counter) % len(frames)]
+        aligned_errors(obs, present_mask(obs), exp, params, roll)
+
     # The scorer measures the camera roll once per performance and then passes it for every frame.
-    out: dict[str, Any] = {"joint_errors_one_frame": latency_us(one_frame_fixed_roll, n_calls),
+    # A frame with every joint seen takes joint_errors' short path; its baseline, timed in the same
+    # run in alternating blocks, is the general alignment a frame with a joint missing takes.
+    fast, general = [], []
+    for _ in range(10):
+        fast.append(latency_samples(one_frame_fixed_roll, n_calls // 10))
+        general.append(latency_samples(one_frame_general_path, n_calls // 10))
+    one, plain = percentiles(np.concatenate(fast)), percentiles(np.concatenate(general))
+    out: dict[str, Any] = {"joint_errors_one_frame": one,
+                           "joint_errors_one_frame_general_path": {
+                               **plain, "p50_ratio_to_short_path": plain["p50_us"] / one["p50_us"]},
                            "joint_errors_one_frame_roll_per_frame": latency_us(one_frame, n_calls)}
     first = attempt[:1]
     out["select_first_frame"] = {**latency_us(lambda: model.select(first), max(200, n_calls // 10)),
@@ -182,8 +206,11 @@ def main(argv: list[str] | None = None) -> int:
           f"(same trajectory: {nl['same_trajectory_as_fast']}); subnode interleaved with it "
           f"{1e3 * nl['interleaved_subnode_median_s']:.1f} ms -> {t['speedup_vs_naive']:.1f}x faster")
     one = s["joint_errors_one_frame"]
+    gen = s["joint_errors_one_frame_general_path"]
     print(f"scoring one frame: p50 {one['p50_us']:.1f} us, p99 {one['p99_us']:.1f} us over {one['calls']} calls"
           f" (roll estimated per frame: p99 {s['joint_errors_one_frame_roll_per_frame']['p99_us']:.1f} us)")
+    print(f"  the general alignment on the same frames: p50 {gen['p50_us']:.1f} us, p99 {gen['p99_us']:.1f} us"
+          f" ({gen['p50_ratio_to_short_path']:.2f}x the short path's p50)")
     sel = s["select_first_frame"]
     print(f"select on a first frame ({sel['candidates']} candidates): p50 {sel['p50_us']:.1f} us, "
           f"p99 {sel['p99_us']:.1f} us")

@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from gwr.body25 import FEET, INDEX
-from gwr.feedback import _errors_every_joint_seen, aligned_errors, joint_errors, present_mask
+from gwr.feedback import (
+    _errors_every_joint_seen,
+    aligned_errors,
+    joint_errors,
+    present_mask,
+)
 from gwr.params import GWRParams
 from sim.dataset import generate
 
