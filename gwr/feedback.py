@@ -290,6 +290,29 @@ def body_scales(poses: np.ndarray, expected_first: np.ndarray, params: GWRParams
     return np.where(ok, np.clip(ours / np.where(ok, theirs, 1.0), 1.0 - limit, 1.0 + limit), 1.0)
 
 
+SIZED_BEYOND = 0.8  # of max_scale_change: a recording's person larger or smaller than this is sized first
+
+
+def recording_scale(poses: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
+    """How much larger (> 1) or smaller a recording's person is than the trajectory's body when
+    that is beyond ``SIZED_BEYOND`` of ``max_scale_change``; 1.0 within it.
+
+    A recording has no positioning check, and its keypoints are in the pixels of whatever camera
+    and resolution made it: a phone's 1080p video has a person twice as tall as the coach's frame.
+    The person's standing height is the 90th percentile of their heights over the recording (a
+    person is tallest standing). Beyond the bound, :func:`rescale` by this factor brings the
+    whole recording to the trajectory's size, and :func:`body_scale` measures what is left on the
+    standing pose, well inside its clamp; within it, nothing changes.
+    """
+    ours, theirs = _heights_over(np.asarray(poses, dtype=np.float64), np.asarray(expected_first, dtype=np.float64))
+    ok = (ours > 0) & (theirs > 0)
+    if not ok.any():
+        return 1.0
+    ratio = float(np.percentile(ours[ok] / theirs[ok], 90))
+    bound = SIZED_BEYOND * params.max_scale_change
+    return ratio if abs(ratio - 1.0) > bound else 1.0
+
+
 def body_scale(standing: np.ndarray, expected_first: np.ndarray, params: GWRParams) -> float:
     """The person's standing height over the trajectory's, within ``1 ± max_scale_change``, both
     measured over the joints the person shows."""

@@ -27,6 +27,7 @@ from gwr.feedback import (
     joint_errors,
     joint_thresholds,
     mean_error,
+    recording_scale,
     red_joints,
     rescale,
     sequence_roll,
@@ -264,13 +265,29 @@ def placed(rec: Prepared, standing_like: np.ndarray, params: GWRParams) -> Prepa
                     move(rec.standing))
 
 
+def sized(X: np.ndarray, standing_like: np.ndarray, params: GWRParams, name: str = "attempt") -> tuple[np.ndarray, float]:
+    """A recording (n, 25, 3) brought to the reference's size where its person is far larger or
+    smaller (another camera, another resolution: :func:`gwr.feedback.recording_scale`); and the
+    factor taken off (1.0: unchanged)."""
+    factor = recording_scale(X, standing_like, params)
+    if factor == 1.0:
+        return X, 1.0
+    logger.info("%s: the person is %.2fx the reference's size (another camera or resolution): scaled to it",
+                name, factor)
+    return rescale(X, factor), factor
+
+
 def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: str | None = None, *,
                       stamps: np.ndarray | None = None, fps: float = 30.0,
                       flag_fraction: float = FLAG_FRACTION) -> SequenceScore:
     """Score a recorded attempt (n_frames, 25, 3) rep by rep (module docstring)."""
     params = model.params_
-    parent_first = model.reference_poses(exercise)[0]
-    rec = placed(prepare(X, stamps, fps, standing_like=parent_first, params=params), parent_first, params)
+    # sized, standing and placed against the trajectory the attempt most likely follows: the
+    # user's own subnodes when a user is named (at the size and place of their baseline)
+    own = user is not None and user in model.subnodes_.get(exercise, {})
+    first = (model.user_poses(user, exercise) if own else model.reference_poses(exercise))[0]
+    X, size = sized(check_performance(X, "attempt"), first, params)
+    rec = placed(prepare(X, stamps, fps, standing_like=first, params=params), first, params)
     chosen = model.select(rec.window, exercise, user)
     expected = chosen.expected
     rec = placed(rec, expected[0], params)
@@ -292,9 +309,10 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
         logger.info("attempt: no complete rep found; nothing is scored as an error")
     return SequenceScore(errors=errors, red=red, phase=alignment.phase, expected=interpolate(expected, alignment.phase),
                          in_rep=alignment.in_rep, reps=reps, selected_user=chosen.user,
-                         first_frame_d_pose_px=chosen.d_pose_px, scale=scale, thresholds=thresholds,
+                         first_frame_d_pose_px=chosen.d_pose_px, scale=size * scale, thresholds=thresholds,
                          standing_frame=rec.standing_frame, flag_fraction=flag_fraction)
 
 
 __all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
-           "flagged_joints", "frame_errors", "placed", "prepare", "score_performance", "unlike_standing"]
+           "flagged_joints", "frame_errors", "placed", "prepare", "score_performance", "sized",
+           "unlike_standing"]

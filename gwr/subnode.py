@@ -18,7 +18,13 @@ from gwr.network import NO_EDGE, GrowingNetwork, as_poses
 from gwr.params import GWRParams
 from gwr.phase import PhaseReference, align
 from gwr.poses import fill_missing
-from gwr.scoring import SequenceScore, prepare, score_performance
+from gwr.scoring import (
+    SequenceScore,
+    check_performance,
+    prepare,
+    score_performance,
+    sized,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -345,6 +351,10 @@ class SubnodeGWR(GrowingNetwork):
         check_user_id(user)
         traj = self._trajectory(exercise)
         as_poses(X_baseline, "baseline")  # shape, length and finiteness, with messages naming it
+        # tracked at the trajectory's size (a recording of another camera or resolution); the
+        # subnodes are the person's own poses, at their own size
+        X_baseline, size = sized(check_performance(X_baseline, "baseline"), self.reference_poses(exercise)[0],
+                                 self.params_, "baseline")
         rec = prepare(X_baseline, stamps, fps, "baseline",
                       standing_like=self.reference_poses(exercise)[0], params=self.params_)
         chosen = self.select(rec.window, exercise)  # Algorithm 2 lines 1-2
@@ -358,8 +368,10 @@ class SubnodeGWR(GrowingNetwork):
             rep = best_rep(alignment)
             # subnodes are whole poses: a joint the estimator missed for a few frames is filled in time
             complete = fill_missing(rec.keypoints, times=rec.times)
-            poses = steps_from_rep(alignment, rep, complete, rec.times, fill_missing(rec.standing[None])[0], parent,
-                                   scale)
+            standing = fill_missing(rec.standing[None])[0]
+            if size != 1.0:
+                complete, standing = rescale(complete, 1.0 / size), rescale(standing, 1.0 / size)
+            poses = steps_from_rep(alignment, rep, complete, rec.times, standing, parent, scale * size)
             self.subnodes_[exercise][user] = SubnodeSet(
                 user=user, exercise=exercise, weights=self.to_features(poses),
                 contexts=self.contexts_[traj].copy())

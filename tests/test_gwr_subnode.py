@@ -84,6 +84,29 @@ def test_subnode_weights_are_the_baseline_poses_at_each_step_and_contexts_the_pa
     assert model.users_ == ["u04"]
 
 
+@pytest.mark.parametrize("factor", [0.5, 2.0], ids=["half the size", "twice the size"])
+def test_a_baseline_of_another_camera_gives_subnodes_at_its_own_size_that_score_its_attempts(
+        model: SubnodeGWR, factor: float) -> None:
+    """A baseline in another camera's pixels (another resolution) is tracked at the trajectory's
+    size, but its subnodes are the person's own poses, where and as large as they were recorded;
+    the same person's attempts from that camera are scored on them, right and wrong alike."""
+    def camera(X: np.ndarray) -> np.ndarray:
+        out = X.copy()
+        out[..., :2] *= factor
+        return out
+
+    B = squat(SHORT)
+    assert model.learn_user("u04", camera(B)).triggered
+    err = np.linalg.norm(model.user_poses("u04") - camera(B)[..., :2], axis=-1)
+    # (smoothed at the trajectory's size, 1.25 times this body's: a fast joint lags a little more)
+    assert np.median(err) < 0.5 * factor and err.max() < 4.0 * factor
+    correct = model.score(camera(squat(SHORT, jitter_px=1.0, seed=2)), user="u04")
+    assert correct.selected_user == "u04" and len(correct.reps) == 1 and correct.flagged == []
+    arms = model.score(camera(squat(SHORT, "arms", jitter_px=1.0, seed=2)), user="u04")
+    assert len(arms.reps) == 1 and {"RWrist", "LWrist"} <= set(arms.flagged)
+    assert not {"RKnee", "LKnee", "Nose"} & set(arms.flagged)
+
+
 @pytest.mark.parametrize("variant", [Variant("slow, lead-in", lead_in_s=1.0, tail_s=0.5, tempo=0.75),
                                      Variant("fast, 12 fps", lead_in_s=0.5, tail_s=0.5, tempo=1.3, fps=12.0),
                                      Variant("two reps", lead_in_s=0.5, rest_s=1.0, tail_s=0.5, reps=2),

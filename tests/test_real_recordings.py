@@ -283,6 +283,41 @@ def test_a_persons_own_rep_recorded_elsewhere_in_the_frame_flags_nothing(name: s
     assert there["reps"][0]["tempo"] == pytest.approx(here["reps"][0]["tempo"], abs=0.02)
 
 
+def _resized(poses: np.ndarray, factor: float) -> np.ndarray:
+    """Poses as a camera of ``factor`` times the resolution sees them (coordinates times factor)."""
+    out = poses.copy()
+    out[..., :2] *= factor
+    return out
+
+
+@pytest.mark.parametrize("factor", [0.5, 2.25], ids=["half the size", "a 1080p camera's size"])
+@pytest.mark.parametrize("name", [*CLIPS_WITH_REPS, real_targets.MOCAP_S01])
+def test_a_persons_own_rep_recorded_at_another_resolution_flags_nothing(name: str, factor: float) -> None:
+    """A recording's keypoints are in the pixels of the camera that made it (real OpenPose JSON of a
+    1080p video; a person half as far away): the same rep at half or 2.25 times the size gives the
+    same verdict, and the same rep twice as fast at that size is reported faster."""
+    clip = load(name)
+    attempt = clip.rep_keypoints(1, lead_in=LEAD_IN)
+    here = feedback(clip.rep_keypoints(1), attempt)
+    there = feedback(clip.rep_keypoints(1), _resized(attempt, factor))
+    assert there["flagged"] == [] and len(there["reps"]) == 1, real_targets._rep_summary(there)
+    assert there["reps"][0]["tempo"] == pytest.approx(here["reps"][0]["tempo"], abs=0.02)
+    assert there["scale"] == pytest.approx(factor * here["scale"], rel=0.02)
+    fast = feedback(clip.rep_keypoints(1), _resized(every_other_frame(attempt), factor))
+    assert len(fast["reps"]) == 1 and fast["reps"][0]["tempo"] >= real_targets.FASTER_TEMPO, \
+        real_targets._rep_summary(fast)
+
+
+@pytest.mark.parametrize("name", list(real_targets.MOCAP_LEAN))
+def test_a_forward_lean_recorded_at_twice_the_size_still_flags_the_torso_or_the_hips(name: str) -> None:
+    """Sizing a recording to the reference takes off how large the person is, not how they move."""
+    reference = load(name).rep_keypoints(1)
+    lean = load(real_targets.MOCAP_LEAN[name]).rep_keypoints(1, lead_in=LEAD_IN, tail=LEAD_IN)
+    result = feedback(reference, _resized(lean, 2.0))
+    assert len(result["reps"]) == 1, real_targets._rep_summary(result)
+    assert set(real_targets.TORSO_OR_HIPS) & set(result["flagged"]), real_targets._rep_summary(result)
+
+
 @pytest.mark.parametrize("name", CLIPS_WITH_REPS)
 def test_every_complete_rep_of_a_real_recording_is_found_where_it_was_annotated(name: str) -> None:
     result = real_targets.check_reps_counted(name)
