@@ -51,26 +51,24 @@ Fleet scale: the poses of every robot come through one subscription (``<prefix>/
 robots not served here ignored; one robot alone: its own key), a burst at a time as the transport
 received them, and controls through one queryable (``<prefix>/*/control``, declining the robots
 not served here). A burst is handled on the transport's thread when the worker waits for work;
-otherwise it is queued and a worker takes everything pending at once, tracks each
-robot's poses in order, and scores them all in one batched distance computation (each frame at
-its phase and within the timing tolerance), keeping every robot's order (:mod:`gwr.rounds`; the wire checks: :mod:`gwr.intake`). Controls travel
-through the same queue, so a ``start`` affects exactly the poses sent after it. Without a worker
+otherwise it is queued and the worker takes everything pending at once (:mod:`gwr.handoff`);
+controls travel through the same queue, so a ``start`` affects exactly the poses sent after it.
+The service tracks each robot's poses in order and scores them all in one batched distance
+computation (each frame at its phase and within the timing tolerance), keeping every robot's
+order (:mod:`gwr.rounds`; the wire checks: :mod:`gwr.intake`). Without a worker
 (``threaded=False``) every message is handled in the caller's thread.
 """
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterable
-from concurrent.futures import Future
-from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gwr.feedback import joint_errors
+from gwr.handoff import Handoff
 from gwr.intake import check_robot_id, check_robot_ids
 from gwr.live import Followed, RobotState
 from gwr.messages import (
@@ -96,8 +94,6 @@ logger = logging.getLogger(__name__)
 
 LOST_AFTER_S = 1.0
 POSITIONING_PERIOD_S = 0.4  # 2.5 Hz, above the contract's 2 Hz with a timer's slack
-CONTROL_TIMEOUT_S = 5.0
-INLINE_GAP_S = 0.002  # a pose this long after the previous one comes alone: handled on arrival
 
 
 class FeedbackService(PoseRounds):
@@ -158,12 +154,7 @@ class FeedbackService(PoseRounds):
         self._trajectories: dict[tuple[str, str | None], Followed] = {}
         self.profiles = Profiles(model, self.data_dir)
         self._lock = threading.RLock()
-        self._queue: deque = deque()
-        self._idle = False  # the worker waits for work
-        self._inline = False  # a pose is being handled on the transport's thread
-        self._last_arrival = -math.inf
-        self._wake = threading.Condition()
-        self._worker: threading.Thread | None = None
+        self._handoff = Handoff(self._process_safely, name="feedback-service")
         self._running = False
         self._handles: list[Any] = []
         self._tokens: dict[str, Any] = {}
@@ -178,8 +169,7 @@ class FeedbackService(PoseRounds):
         """
         self._running = True
         if self.threaded:
-            self._worker = threading.Thread(target=self._work, name="feedback-service", daemon=True)
-            self._worker.start()
+            self._handoff.start()
         if self.own_intake:
             # one subscription and one queryable for the whole fleet: one receiving thread, not one
             # per robot (300 threads fought over the GIL); a robot alone keeps to its own keys
@@ -226,12 +216,7 @@ class FeedbackService(PoseRounds):
             _withdraw(handle)
         self._tokens, self._handles = {}, []
         self._running = False
-        with self._wake:
-            self._wake.notify_all()
-        if self._worker is not None:
-            self._worker.join(timeout=10.0)
-            self._worker = None
-        self._drain()
+        self._handoff.close()
         self.flush_profiles()
         logger.info("feedback service stopped")
 
@@ -266,74 +251,27 @@ class FeedbackService(PoseRounds):
         self.submit_poses([(robot, payload)])
 
     def submit_poses(self, poses: list[tuple[str, Any]]) -> None:
-        """Take a burst of ``(robot, payload)`` pairs (dicts as received), in arrival order.
-
-        When the worker waits for work and nothing is queued, the burst is handled right here
-        on the caller's (the transport's) thread: no hand-off to the worker, no thread wake-up,
-        and while it is handled the transport gathers the next burst. A burst of one is handled
-        so only when it comes alone (none in the last ``INLINE_GAP_S``): poses handed over one
-        by one in a burst are cheaper batched by the worker. Otherwise the burst is queued for
-        the worker's next batch; the worker, woken only when it waits, takes it after what is
-        in hand, so a robot's order holds.
-        """
+        """Take a burst of ``(robot, payload)`` pairs (dicts as received), in arrival order: handled
+        right here when the worker waits for work, else queued for its next batch
+        (:meth:`gwr.handoff.Handoff.submit_poses`); a robot's order holds either way."""
         now = self.clock()
         items = [("pose", robot, payload, now) for robot, payload in poses]
-        if not self.threaded:
+        if self.threaded:
+            self._handoff.submit_poses(items, now)
+        else:
             self._process(items)
-            return
-        with self._wake:
-            alone = len(items) > 1 or now - self._last_arrival >= INLINE_GAP_S
-            self._last_arrival = now
-            inline = alone and self._idle and not self._queue and not self._inline
-            if inline:
-                self._inline = True
-            else:
-                self._queue.extend(items)
-                if self._idle:
-                    self._wake.notify()
-        if inline:
-            try:
-                self._process_safely(items)
-            finally:
-                with self._wake:
-                    self._inline = False
 
     def submit_control(self, robot: str, request: Any) -> dict[str, Any]:
-        """Handle one control request; always returns a reply dict."""
-        if not self.threaded or not self._running:
-            with self._lock:
-                return self._control(robot, request)
-        done: Future = Future()
-        with self._wake:
-            self._queue.append(("control", robot, request, done))
-            self._wake.notify()
-        try:
-            return done.result(timeout=CONTROL_TIMEOUT_S)
-        except FutureTimeout:  # the worker is stuck; the caller still gets a reply
-            return ControlReply(False, f"service busy: no answer within {CONTROL_TIMEOUT_S:g} s").to_dict()
-
-    def _work(self) -> None:
-        while True:
-            with self._wake:
-                # Producers notify only while _idle is set; checking the queue and waiting happen
-                # under the lock they notify with, so no wake-up is lost.
-                self._idle = True
-                while not self._queue and self._running:
-                    self._wake.wait(0.5)
-                self._idle = False
-                if not self._queue and not self._running:
-                    return
-            self._drain()
+        """Handle one control request, in order with the poses queued before it; always returns
+        a reply dict."""
+        if self.threaded and self._running:
+            return self._handoff.ask(robot, request)
+        with self._lock:
+            return self._control(robot, request)
 
     def _drain(self) -> None:
-        """Process everything queued: runs of poses as one batch, controls in between, in order."""
-        while True:
-            with self._wake:
-                items = list(self._queue)
-                self._queue.clear()
-            if not items:
-                return
-            self._process_safely(items)
+        """Process everything queued, in the caller's thread."""
+        self._handoff.drain()
 
     def _process_safely(self, items: list[tuple]) -> None:
         try:
@@ -346,6 +284,7 @@ class FeedbackService(PoseRounds):
                         self.robots[item[1]].stats["dropped"] += 1
 
     def _process(self, items: list[tuple]) -> None:
+        """Messages in order: runs of poses as one batch each, controls in between."""
         run: list[tuple] = []
         with self._lock:
             for item in items:
@@ -361,8 +300,6 @@ class FeedbackService(PoseRounds):
                     logger.exception("control for %s failed", robot)
                     done.set_result(ControlReply(False, f"internal error: {exc}").to_dict())
             self._score(run)
-
-    # ------------------------------------------------------------------ scoring
 
     # ------------------------------------------------------------------ profiles
     def flush_profiles(self) -> None:
