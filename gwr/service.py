@@ -5,7 +5,8 @@ callback([(key, dict), ...]), direct=True)``, ``declare_queryable(key_expr, hand
 dict or None, may_decline=True)`` and ``declare_token(key)`` (``adapters.bus`` provides Zenoh and
 in-memory ones); it never imports a transport. Per robot id it keeps its own state; the wire contract is docs/wire-contract.md.
 
-Per robot, in one of three modes (the per-robot state and its steps: :mod:`gwr.live`):
+Per robot, in one of three modes (the per-robot state and its steps: :mod:`gwr.live`; the controls
+that switch them: :mod:`gwr.control`):
 
 - ``idle``: no feedback; a ``positioning`` event (:mod:`gwr.positioning`) every
   ``POSITIONING_PERIOD_S`` from the latest pose;
@@ -67,6 +68,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gwr.control import answer
 from gwr.feedback import joint_errors
 from gwr.handoff import Handoff
 from gwr.intake import check_robot_id, check_robot_ids
@@ -74,7 +76,6 @@ from gwr.live import Followed, RobotState
 from gwr.messages import (
     DEFAULT_PREFIX,
     ControlReply,
-    ControlRequest,
     Event,
     PersonLost,
     Positioning,
@@ -85,7 +86,7 @@ from gwr.positioning import check_positioning
 from gwr.profiles import Profiles
 from gwr.rounds import PoseRounds, Scorer
 from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, StillnessGate
-from gwr.subnode import SubnodeGWR, check_user_id
+from gwr.subnode import SubnodeGWR
 
 if TYPE_CHECKING:
     from typing import Self
@@ -309,39 +310,8 @@ class FeedbackService(PoseRounds):
 
     # ------------------------------------------------------------------ control
     def _control(self, robot: str, payload: Any) -> dict[str, Any]:
-        st = self.robots.get(robot)
-        if st is None:
-            return ControlReply(False, f"robot {robot!r} is not served by this replica").to_dict()
-        st.stats["controls"] += 1
-        try:
-            req = ControlRequest.from_dict(payload)
-            if req.exercise not in self.model.trajectories_:
-                raise ValueError(f"exercise: unknown {req.exercise!r} (learned: {', '.join(self.model.trajectories_)})")
-            if req.user or req.cmd == "enroll":
-                try:
-                    check_user_id(req.user)
-                except ValueError as exc:
-                    raise ValueError(f"user: {exc}") from None
-            reply = self._command(st, req)
-        except ValueError as exc:  # MessageError included
-            st.stats["control_errors"] += 1
-            logger.warning("%s: control refused: %s", robot, exc)
-            return ControlReply(False, str(exc)).to_dict()
-        return reply.to_dict()
-
-    def _command(self, st: RobotState, req: ControlRequest) -> ControlReply:
-        if req.cmd == "stop":
-            reps, was = st.reps, st.mode
-            if was == "exercise" and st.user:
-                self.profiles.record(st.user, {"event": "session", "exercise": st.exercise, "reps": reps})
-            st.reset("idle", st.user, st.exercise)
-            return ControlReply(True, fields={"reps": reps, "was": was})
-        if req.user:
-            self.profiles.ensure(req.user)
-        st.reset("exercise" if req.cmd == "start" else "enroll", req.user, req.exercise)
-        enrolled = bool(req.user) and req.user in self.model.subnodes_[req.exercise]
-        logger.info("%s: %s user=%r exercise=%s", st.robot, req.cmd, req.user, req.exercise)
-        return ControlReply(True, fields={"mode": st.mode, "enrolled": enrolled})
+        """One control request, checked and applied (:func:`gwr.control.answer`; under the lock)."""
+        return answer(self.robots.get(robot), robot, payload, self.model, self.profiles)
 
     # ------------------------------------------------------------------ time
     def tick(self, now: float | None = None) -> None:
