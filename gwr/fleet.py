@@ -105,9 +105,10 @@ class Replica:
         self._members: dict[str, str] = {}  # replica id -> digest, of the live replicas
         self._owners: dict[str, set[str]] = {}  # robot -> replicas holding its owner token
         self._known: set[str] = set()  # robots seen on the bus
-        self.owned: dict[str, Any] = {}  # robot -> its owner token (read without the lock)
+        self.owned: dict[str, Any] = {}  # robot -> its owner token, None while declared (read without the lock)
         self._handles: list[Any] = []
         self._reported: set[str] = set()
+        self._closing = False  # close() has begun: no robot is claimed any more
         self.handovers = 0  # robots claimed after start (fail-over or a join)
 
     # ------------------------------------------------------------------ keys
@@ -147,8 +148,12 @@ class Replica:
         return self
 
     def close(self) -> None:
-        """Withdraw everything; the robots' tokens go, so the others take them on."""
+        """Withdraw everything; the robots' tokens go, so the others take them on.
+
+        From its start no robot is claimed or kept: our own owner tokens vanishing, which our
+        watcher sees while we are still a member in our own view, must not take them back."""
         with self._lock:
+            self._closing = True
             robots = list(self.owned)
         for robot in robots:
             self._release(robot)
@@ -254,6 +259,8 @@ class Replica:
 
     def _settle(self, robot: str) -> None:
         """Claim, keep or release ``robot`` by the current membership (under the lock)."""
+        if self._closing:
+            return
         mine = owner(robot, [r for r, d in self._members.items() if d == self.digest]) == self.id
         others = self._owners.get(robot, set()) - {self.id}
         if robot in self.owned:
@@ -265,7 +272,15 @@ class Replica:
 
     def _claim(self, robot: str) -> None:
         self.service.add_robot(robot)
-        self.owned[robot] = self.bus.declare_token(self._owner_key(robot, self.id))
+        # claimed before its token is declared: a transport that reports our own token at once, in
+        # this thread, must find the robot ours (it would be claimed twice, one token left behind)
+        self.owned[robot] = None
+        try:
+            self.owned[robot] = self.bus.declare_token(self._owner_key(robot, self.id))
+        except Exception:  # the bus closed meanwhile: not ours after all
+            self.owned.pop(robot, None)
+            self.service.remove_robot(robot)
+            raise
         self.handovers += 1
         logger.info("replica %s: serving %s", self.id, robot)
 
