@@ -197,8 +197,10 @@ class Fleet:
         self.session.close()
 
 
-def test_two_replicas_share_six_robots_and_one_takes_over_within_a_second_after_sigkill(
-        model_path: Path, router: str, tmp_path: Path) -> None:
+@pytest.fixture
+def shared(model_path: Path, router: str, tmp_path: Path) -> Iterator[tuple[Replica, Replica, Fleet, list[str]]]:
+    """Two replicas serving the fleet, every robot answered: the replica a test stops, the
+    survivor, the fleet and the robots the first one serves."""
     replicas = [Replica(model_path, router, name, tmp_path) for name in ("alpha", "beta")]
     fleet = Fleet(router)
     try:
@@ -206,38 +208,62 @@ def test_two_replicas_share_six_robots_and_one_takes_over_within_a_second_after_
                    30, "every robot answered by its replica")
         homes = {r: owner(r, ["alpha", "beta"]) for r in ROBOTS}
         assert set(homes.values()) == {"alpha", "beta"}  # the robots are shared, not all on one
-        victim = replicas[0]
-        orphans = [r for r, home in homes.items() if home == victim.name]
-        with fleet.lock:
-            before = {r: fleet.sent[r] for r in ROBOTS}
-        killed = time.monotonic()
-        os.kill(victim.proc.pid, signal.SIGKILL)
-        victim.proc.wait()
-        # every robot answered again: a feedback of a pose sent after the kill
-        try:
-            fleet.wait(lambda: all(any(seq >= before[r] for seq, _ in fleet.feedback[r][-40:]) for r in ROBOTS),
-                       20, "every robot answered after the kill")
-        except AssertionError as exc:
-            raise AssertionError(f"{exc}\nsurvivor's log:\n{replicas[1].tail()}") from None
-        back = {r: min(t for seq, t in fleet.feedback[r] if seq >= before[r]) - killed for r in orphans}
-        assert max(back.values()) < FAILOVER_JUDGED_S, back
-        with fleet.lock:
-            after = {r: fleet.sent[r] for r in ROBOTS}
-        time.sleep(1.5)  # then every pose is answered
-        with fleet.lock:
-            feedback = {r: list(v) for r, v in fleet.feedback.items()}
-            starts = dict(fleet.starts)
-        for r in ROBOTS:
-            seqs = [seq for seq, _ in feedback[r]]
-            assert len(seqs) == len(set(seqs)), f"{r}: a pose answered twice"
-            answered = {seq for seq in seqs if seq >= after[r]}
-            last = max(seqs)
-            assert answered == set(range(after[r], last + 1)), f"{r}: poses unanswered after the fail-over"
-        assert all(starts[r] == 2 for r in orphans) and all(starts[r] == 1 for r in ROBOTS if r not in orphans)
+        victim, survivor = replicas
+        yield victim, survivor, fleet, [r for r, home in homes.items() if home == victim.name]
     finally:
         fleet.close()
         for replica in replicas:
             replica.stop()
+
+
+def test_two_replicas_share_six_robots_and_one_takes_over_within_a_second_after_sigkill(
+        shared: tuple[Replica, Replica, Fleet, list[str]]) -> None:
+    victim, survivor, fleet, orphans = shared
+    with fleet.lock:
+        before = {r: fleet.sent[r] for r in ROBOTS}
+    killed = time.monotonic()
+    os.kill(victim.proc.pid, signal.SIGKILL)
+    victim.proc.wait()
+    # every robot answered again: a feedback of a pose sent after the kill
+    try:
+        fleet.wait(lambda: all(any(seq >= before[r] for seq, _ in fleet.feedback[r][-40:]) for r in ROBOTS),
+                   20, "every robot answered after the kill")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}\nsurvivor's log:\n{survivor.tail()}") from None
+    back = {r: min(t for seq, t in fleet.feedback[r] if seq >= before[r]) - killed for r in orphans}
+    assert max(back.values()) < FAILOVER_JUDGED_S, back
+    with fleet.lock:
+        after = {r: fleet.sent[r] for r in ROBOTS}
+    time.sleep(1.5)  # then every pose is answered
+    with fleet.lock:
+        feedback = {r: list(v) for r, v in fleet.feedback.items()}
+        starts = dict(fleet.starts)
+    for r in ROBOTS:
+        seqs = [seq for seq, _ in feedback[r]]
+        assert len(seqs) == len(set(seqs)), f"{r}: a pose answered twice"
+        answered = {seq for seq in seqs if seq >= after[r]}
+        last = max(seqs)
+        assert answered == set(range(after[r], last + 1)), f"{r}: poses unanswered after the fail-over"
+    assert all(starts[r] == 2 for r in orphans) and all(starts[r] == 1 for r in ROBOTS if r not in orphans)
+
+
+def test_a_replica_stopped_by_sigterm_under_traffic_exits_0_and_hands_each_robot_on_once(
+        shared: tuple[Replica, Replica, Fleet, list[str]]) -> None:
+    """Its robots' service tokens go once (a closing replica claims nothing back), so each
+    robot's controller sends ``start`` once more, to the survivor, which answers every pose."""
+    victim, survivor, fleet, orphans = shared
+    victim.proc.send_signal(signal.SIGTERM)
+    assert victim.proc.wait(timeout=30) == 0, victim.tail()  # the deadline only detects a hang
+    with fleet.lock:
+        after = {r: fleet.sent[r] for r in ROBOTS}
+    fleet.wait(lambda: all(any(seq >= after[r] for seq, _ in fleet.feedback[r][-40:]) for r in ROBOTS),
+               20, "every robot answered after the stop")
+    with fleet.lock:
+        starts, errors = dict(fleet.starts), list(fleet.errors)
+    assert errors == []
+    assert {r: starts[r] for r in orphans} == dict.fromkeys(orphans, 2), survivor.tail()
+    assert all(starts[r] == 1 for r in ROBOTS if r not in orphans)
+    assert victim.said("stopped", timeout=5)
 
 
 def test_a_replica_with_another_model_is_refused_at_start(model_path: Path, router: str, tmp_path: Path) -> None:
