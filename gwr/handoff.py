@@ -7,7 +7,10 @@ service can score it in one batch (:mod:`gwr.rounds`). A burst of one is handled
 when it comes alone (none in the last ``INLINE_GAP_S``): poses handed over one by one in a burst
 are cheaper batched by the worker. Controls travel through the same queue, so a ``start``
 affects exactly the poses sent after it; their caller waits for the reply, at most
-``CONTROL_TIMEOUT_S``. What is queued is handled in order, so a robot's order holds.
+``CONTROL_TIMEOUT_S``. What is queued is handled in order, so a robot's order holds. Before
+:meth:`Handoff.start` and once :meth:`Handoff.close` has begun, whatever comes (a transport
+thread still delivering) is handled in its caller's thread: nothing is queued where no worker
+will take it.
 
 :class:`Handoff` knows nothing of what the messages mean: it is given the service's ``handle``
 (a list of messages, in order, handled without raising) and queues ``("pose", robot, payload,
@@ -66,9 +69,10 @@ class Handoff:
         self._worker.start()
 
     def close(self) -> None:
-        """Stop the worker once the queue is empty, then handle whatever came meanwhile."""
-        self._running = False
-        with self._wake:
+        """Stop the worker once the queue is empty, then handle whatever came meanwhile; what comes
+        after this began is handled in its caller's thread."""
+        with self._wake:  # under the lock submitters queue with: what they queued is drained below
+            self._running = False
             self._wake.notify_all()
         if self._worker is not None:
             self._worker.join(timeout=JOIN_TIMEOUT_S)
@@ -80,14 +84,17 @@ class Handoff:
         with self._wake:
             alone = len(items) > 1 or now - self._last_arrival >= INLINE_GAP_S
             self._last_arrival = now
-            inline = alone and self._idle and not self._queue and not self._inline
+            closing = not self._running
+            inline = not closing and alone and self._idle and not self._queue and not self._inline
             if inline:
                 self._inline = True
-            else:
+            elif not closing:
                 self._queue.extend(items)
                 if self._idle:
                     self._wake.notify()
-        if inline:
+        if closing:  # no worker to take it
+            self.handle(items)
+        elif inline:
             try:
                 self.handle(items)
             finally:
@@ -97,9 +104,14 @@ class Handoff:
     def ask(self, robot: str, request: Any) -> dict[str, Any]:
         """Queue one control request and wait for its reply; always returns a reply dict."""
         done: Future = Future()
+        item = ("control", robot, request, done)
         with self._wake:
-            self._queue.append(("control", robot, request, done))
-            self._wake.notify()
+            queued = self._running
+            if queued:
+                self._queue.append(item)
+                self._wake.notify()
+        if not queued:  # no worker to wait for
+            self.handle([item])
         try:
             return done.result(timeout=CONTROL_TIMEOUT_S)
         except FutureTimeout:  # the worker is stuck; the caller still gets a reply
