@@ -212,7 +212,8 @@ class FeedbackService(PoseRounds):
         self._keys[robot] = {k: key(robot, k, self.prefix) for k in ("pose", "feedback", "events", "control", "service")}
 
     def close(self) -> None:
-        """Withdraw the tokens, stop taking messages, finish what is queued, flush profiles."""
+        """Withdraw the tokens, stop taking messages, finish what is queued, flush profiles (a
+        delivery still under way is handled in its own thread: :meth:`gwr.handoff.Handoff.close`)."""
         for handle in list(self._tokens.values()) + self._handles:
             _withdraw(handle)
         self._tokens, self._handles = {}, []
