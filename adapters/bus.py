@@ -170,6 +170,7 @@ class Bus(ABC):
         self._declared: dict[Subscription, None] = {}  # insertion-ordered set
         self._keys_checked: set[str] = set()
         self._closed = False
+        self._transport_closed = False
 
     # ---- byte-level primitives a backend supplies -------------------------------------------
     @abstractmethod
@@ -329,8 +330,15 @@ class Bus(ABC):
             sub.close()
         try:
             self._close_transport()
+            self._transport_closed = True
         except Exception:
             logger.warning("bus: closing the transport failed", exc_info=True)
+
+    @property
+    def transport_closed(self) -> bool:
+        """Whether :meth:`close` closed the transport too (a zenoh session left open can hold the
+        interpreter's exit: see ``coach serve``)."""
+        return self._transport_closed
 
     def __enter__(self) -> Bus:
         return self

@@ -43,6 +43,7 @@ SAMPLE_QUEUE = 16384  # samples a subscription holds before zenoh waits: ~2 s of
 # poses waiting in zenoh, their arrival not yet seen (at ~300 us a pose, 1024 take 0.3 s: well
 # within the service's 1 s before a person counts as lost)
 BURST_MAX = 1024
+CLOSE_ATTEMPTS = 100  # 10 ms apart: a second for callbacks still inside the session to return
 DECLARED_KEYS_MAX = 4096  # concrete keys declared for the wildcard subscriptions' routes, at most
 
 
@@ -161,12 +162,12 @@ class ZenohBus(Bus):
             self._declared_keys = {}
             self._publishers = {}  # session.close undeclares them; undeclaring one here would
             # raise "Already borrowed" if another thread were inside its put
-        for attempt in range(3):
+        for attempt in range(CLOSE_ATTEMPTS):
             try:
                 self._session.close()
                 return
             except RuntimeError:  # "Already borrowed": a callback still inside the session
-                if attempt == 2:
+                if attempt == CLOSE_ATTEMPTS - 1:
                     raise
                 time.sleep(0.01)
 

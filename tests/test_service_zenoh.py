@@ -191,3 +191,66 @@ def test_contract_with_a_plain_zenoh_client_and_coach_serve_in_another_process(
         for s in subs:
             s.undeclare()
         watch.undeclare()
+
+
+# `coach serve` whose zenoh session will not close (``session.close`` keeps raising "Already
+# borrowed", as when a callback is still inside the session): run with that one method replaced.
+_SESSION_STUCK = """
+import sys
+import adapters.zenoh_bus as zb
+def stuck(self):
+    raise RuntimeError("Already borrowed")
+zb.ZenohBus._close_transport = stuck
+from controller.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_replica_whose_zenoh_session_will_not_close_still_exits_on_sigterm(model_path: Path,
+                                                                            tmp_path: Path) -> None:
+    """A session left open can hold the interpreter's exit: the replica says so and leaves, status 1,
+    with the robots' tokens withdrawn and the profiles flushed before."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SESSION_STUCK, "serve", "--model", str(model_path), "--robots", "r1",
+         "--data-dir", str(tmp_path / "data")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = proc.stdout.readline()
+        assert re.search(r"serving r1 on tcp/127\.0\.0\.1:\d+", line), (line, proc.poll())
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=WAIT_S) == 1  # the deadline only detects a hang
+        err = proc.stderr.read()
+        assert "stopped (the zenoh session would not close)" in err, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+
+
+_SLOW_SETUP = """
+import gc, sys, time
+freeze = gc.freeze
+gc.freeze = lambda: (time.sleep(0.5), freeze())
+from controller.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_sigterm_right_after_the_service_says_it_serves_stops_it_cleanly(model_path: Path, tmp_path: Path) -> None:
+    """A stop asked for while the serving loop is still being set up is kept: exit 0, "stopped",
+    not a death by the signal's default action (status -15) with the robots' tokens left to expire.
+    The set-up is made to take half a second (``gc.freeze`` slowed), so the signal lands in it."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_SETUP, "serve", "--model", str(model_path), "--robots", "r1",
+         "--data-dir", str(tmp_path / "data")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = proc.stdout.readline()
+        assert re.search(r"serving r1 on tcp/127\.0\.0\.1:\d+", line), (line, proc.poll())
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=WAIT_S) == 0
+        assert "stopped" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)

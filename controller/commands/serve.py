@@ -15,6 +15,7 @@ import gc
 import json
 import logging
 import os
+import signal
 import socket
 import sys
 from pathlib import Path
@@ -101,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     for risk in exposure(config):
         logger.warning("zenoh configuration: %s", risk)
 
+    early = _EarlyStop()  # a stop asked for while starting up is kept, not the process killed
     bus = ZenohBus(config)  # an unreachable router: OSError, one line, exit 2
     replica = None
     try:
@@ -126,14 +128,27 @@ def run(args: argparse.Namespace) -> int:
         # collector's sight, a full collection no longer walks it (it cost a fleet's decode of
         # each pose 3x its own time: 24 us against 7, at 300 robots x 30 fps)
         gc.freeze()
-        asyncio.run(_serve(service, bus if _is_client(config) else None))
+        asyncio.run(_serve(service, bus if _is_client(config) else None, early))
         if replica is not None:
             replica.close()  # robots handed over first
         service.close()  # tokens withdrawn, queue drained, profiles flushed
     finally:
         bus.close()
+        if not bus.transport_closed:
+            _leave_now()
     print("stopped", file=sys.stderr, flush=True)
     return 0
+
+
+def _leave_now() -> None:
+    """Exit at once, status 1: a zenoh session that would not close holds the interpreter's exit
+    (its receiving threads still call into Python) and the replica would never stop. The
+    profiles are flushed and the robots handed over by now; only the transport is left."""
+    logger.error("the zenoh session would not close: exiting without waiting for it")
+    print("stopped (the zenoh session would not close)", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    logging.shutdown()
+    os._exit(1)
 
 
 def _is_client(config: Any) -> bool:
@@ -143,10 +158,27 @@ def _is_client(config: Any) -> bool:
         return False
 
 
-async def _serve(service: FeedbackService, client_bus: ZenohBus | None) -> None:
-    """Tick the service until SIGINT/SIGTERM; a client (``client_bus``) says when it loses and
-    regains its router."""
+class _EarlyStop:
+    """SIGINT/SIGTERM between the start and the serving loop's own handlers (:class:`StopSignals`):
+    kept, so the replica still withdraws its tokens and flushes what it holds, instead of dying
+    by the signal's default action with its robots claimed."""
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.received = self.received or signal.Signals(signum).name
+
+
+async def _serve(service: FeedbackService, client_bus: ZenohBus | None, early: _EarlyStop | None = None) -> None:
+    """Tick the service until SIGINT/SIGTERM (or at once, for one received while starting up); a
+    client (``client_bus``) says when it loses and regains its router."""
     with StopSignals():
+        if early is not None and early.received:
+            logger.warning("%s while starting: stopping now", early.received)
+            return
         clocks = [tick_forever(lambda: service, TICK_PERIOD_S)]
         if client_bus is not None:
             clocks.append(_watch_router(client_bus))
