@@ -5,7 +5,8 @@ The offline counterpart of the live service, with the same parts: the recording 
 frames (:func:`gwr.stillness.find_standing`) and where they stand in the frame taken off beyond
 half the shift tolerance (:func:`placed`: a recording has no positioning check), the trajectory
 to follow selected on it (Algorithm 2 lines 1-2), each frame placed along it by the phase tracker
-(:func:`gwr.phase.align`), and every
+(:func:`gwr.phase.align`) from the person's pose at the trajectory's first step (:func:`rep_origin`:
+a trajectory cut a little into the way down does not start where the person stands), and every
 frame compared with the trajectory at its own phase, within ``timing_tolerance_steps``, after
 scaling the person's body height to the trajectory's (:func:`frame_errors`). Reps are judged one
 by one (:mod:`gwr.verdict`); frames before the first rep and after the last are compared but
@@ -36,7 +37,7 @@ from gwr.filters import frame_times, noise_floor, pooled_noise_floor, smooth_seq
 from gwr.params import GWRParams
 from gwr.phase import Alignment, PhaseReference, align, interpolate
 from gwr.positioning import usable_mask
-from gwr.stillness import STILL_FRAMES, still_mask, still_windows
+from gwr.stillness import STILL_FRAMES, still_mask, still_windows, window_speeds
 from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
 
 if TYPE_CHECKING:
@@ -227,6 +228,55 @@ def unlike_standing(poses: np.ndarray, standing_like: np.ndarray, params: GWRPar
     return np.nan_to_num(mean_error(joint_errors(scaled, like, params)), nan=np.inf)
 
 
+ORIGIN_SEARCH_S = 1.0  # how long before the first rep the trajectory's first step is looked for
+IN_MOTION_SHARE = 0.1  # of its fastest speed: a trajectory already this fast at its first step was cut in motion
+
+
+def starts_in_motion(expected: np.ndarray, fps: float) -> bool:
+    """Whether a trajectory (T, 25, 2) is already moving at its first step: its first
+    ``STILL_FRAMES`` + 1 steps move at more than ``IN_MOTION_SHARE`` of its fastest window's speed
+    (:func:`gwr.stillness.window_speeds`). One that starts from rest holds its first pose."""
+    poses = np.concatenate((expected, np.ones(expected.shape[:2] + (1,))), axis=-1)
+    speeds = window_speeds(poses, np.arange(len(poses)) / fps)
+    return bool(speeds.size) and bool(speeds[0] > IN_MOTION_SHARE * speeds.max())
+
+
+def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
+               params: GWRParams) -> tuple[np.ndarray, float]:
+    """The person's pose at the trajectory's first step and their body scale from it.
+
+    A trajectory rarely starts exactly standing: cut from a demonstration where the expert left
+    ``return_fraction`` of their excursion, or at a hand-marked rep start, its first step is
+    already a few per cent into the way down. Measured from their own still standing pose, a
+    person is then ahead of it on the way down and behind it on the way up, and their tempo reads
+    5-10 % slow (the first step is no standing pose to scale their height against either). The
+    origin taken is the frame, among those up to ``ORIGIN_SEARCH_S`` before the first rep, whose
+    alignment of that rep costs least (:func:`gwr.phase.align`), the standing pose when none does
+    better than it.
+    """
+    if not starts_in_motion(reference.expected, reference.fps):
+        return rec.standing, scale
+    first = align(reference, rec.keypoints, rec.standing, rec.times, scale)
+    if not first.reps:
+        return rec.standing, scale
+    span = first.reps[0]
+    arrived = np.flatnonzero(still_mask(rec.keypoints, rec.times) & rec.usable)
+    lo = min(int(arrived[0]) if arrived.size else 0, rec.standing_frame)
+    begin = max(lo, int(np.searchsorted(rec.times, rec.times[span.start_frame] - ORIGIN_SEARCH_S)))
+    snippet = slice(max(lo, begin - STILL_FRAMES), span.end_frame + 1)
+    rows = slice(span.start_frame - snippet.start, span.end_frame + 1 - snippet.start)
+    kp, t = rec.keypoints[snippet], rec.times[snippet]
+    best, best_scale, least = rec.standing, scale, float(np.mean(first.cost[span.start_frame:span.end_frame + 1]))
+    for f in np.flatnonzero(rec.usable[begin:span.start_frame + 1]) + begin:
+        pose = rec.keypoints[f]
+        s = body_scale(pose, reference.expected[0], params)
+        trial = align(reference, kp, pose, t, s)
+        cost = float(np.mean(trial.cost[rows]))
+        if len(trial.reps) == 1 and cost < least:
+            best, best_scale, least = pose, s, cost
+    return best, best_scale
+
+
 AWAY_FROM_REP_S = 0.3
 
 
@@ -291,9 +341,9 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
     chosen = model.select(rec.window, exercise, user)
     expected = chosen.expected
     rec = placed(rec, expected[0], params)
-    scale = body_scale(rec.standing, expected[0], params)
     ref = PhaseReference(expected, fps=model.exercise_fps(exercise))
-    alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
+    origin, scale = rep_origin(rec, ref, body_scale(rec.standing, expected[0], params), params)
+    alignment = align(ref, rec.keypoints, origin, rec.times, scale)
     roll = sequence_roll(rec.standing, expected[0], params)
     errors = frame_errors(rec.keypoints, expected, alignment.phase, params, roll, scale,
                           tolerance=timing_tolerance(rec.times, params, ref.fps))
@@ -314,5 +364,5 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
 
 
 __all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
-           "flagged_joints", "frame_errors", "placed", "prepare", "score_performance", "sized",
-           "unlike_standing"]
+           "flagged_joints", "frame_errors", "placed", "prepare", "rep_origin", "score_performance", "sized",
+           "starts_in_motion", "unlike_standing"]
