@@ -210,3 +210,19 @@ def forward_lean(keypoints: np.ndarray, bottom_deg: float, view: View, *, standi
     kp[:, UPPER_BODY, 0] = np.where(seen, x, kp[:, UPPER_BODY, 0])
     kp[:, UPPER_BODY, 1] = np.where(seen, y, kp[:, UPPER_BODY, 1])
     return kp
+
+
+def faster(keypoints: np.ndarray, factor: float) -> np.ndarray:
+    """A DERIVED faster performance: resampled in time, as if done ``factor`` times as fast at the
+    same fps (linear between the recorded frames; a joint missing in either stays missing).
+
+    Like :func:`every_other_frame` (``factor`` 2), it stands in for a real faster rep, and says so.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    at = np.arange(0.0, len(kp) - 1 + 1e-9, factor)
+    lo = np.floor(at).astype(np.intp)
+    hi = np.minimum(lo + 1, len(kp) - 1)
+    w = (at - lo)[:, None, None]
+    out = (1.0 - w) * kp[lo] + w * kp[hi]
+    out[(kp[lo, :, 2] <= 0) | ((w[..., 0] > 0) & (kp[hi, :, 2] <= 0))] = 0.0
+    return out

@@ -26,7 +26,7 @@ from controller.cli import main
 from gwr.body25 import JOINTS, N_JOINTS
 from sim.lifelike import perform
 from tests import real_data, real_targets, uiprmd
-from tests.real_data import ROOT, clip_names, every_other_frame, load
+from tests.real_data import ROOT, clip_names, every_other_frame, faster, load
 from tests.real_targets import GYM_1REP, HOME, LEAD_IN, feedback
 
 CLIPS = clip_names()
@@ -254,6 +254,29 @@ def test_the_same_persons_rep_twice_as_fast_is_reported_faster(name: str) -> Non
     assert result.data["tempo_fast"] == pytest.approx(2 * result.data["tempo"], rel=0.1)
 
 
+TEMPO_CLIPS = (*CLIPS_WITH_REPS, real_targets.MOCAP_S01, real_targets.MOCAP_S02, real_targets.MOCAP_S03)
+
+
+@pytest.mark.parametrize("rep", [1, 2])
+@pytest.mark.parametrize("name", TEMPO_CLIPS)
+def test_a_persons_own_rep_reads_the_same_tempo_with_standing_after_it_and_too_fast_at_1_6x(name: str,
+                                                                                          rep: int) -> None:
+    """The rep against itself as the reference, with the recording's 10 standing frames before it
+    and none or 10 after: tempo 1.0 within 5 %, at most one joint flagged; the same rep 1.6 times
+    as fast (DERIVED: resampled in time) too fast, twice as fast faster still. The reference is cut
+    at the annotated start, a few per cent into the way down, as a demonstration's rep is."""
+    clip = load(name)
+    reference = clip.rep_keypoints(rep)
+    for tail in (0, 10):
+        own = feedback(reference, clip.rep_keypoints(rep, lead_in=LEAD_IN, tail=tail))
+        assert len(own["reps"]) == 1 and len(own["flagged"]) <= real_targets.MAX_FLAGGED, real_targets._rep_summary(own)
+        assert own["reps"][0]["tempo"] == pytest.approx(1.0, abs=0.05) and own["reps"][0]["too_fast"] is False
+    attempt = clip.rep_keypoints(rep, lead_in=LEAD_IN, tail=10)
+    fast, faster_still = (feedback(reference, faster(attempt, f))["reps"] for f in (1.6, 2.0))
+    assert len(fast) == 1 and fast[0]["too_fast"] is True, fast
+    assert len(faster_still) == 1 and faster_still[0]["tempo"] > fast[0]["tempo"], faster_still
+
+
 @pytest.mark.parametrize("unseen", [("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel"),
                                     ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel", "LAnkle",
                                      "RAnkle")], ids=["no toes or heels", "no feet"])
@@ -417,9 +440,11 @@ def test_a_motion_capture_persons_own_rep_after_a_lead_in_flags_at_most_one_join
     assert rep["too_fast"] is False
 
 
-def test_a_motion_capture_persons_next_rep_flags_at_most_one_joint() -> None:
-    """Subject 1's rep 2 against their rep 1 (subject 2's flags 2 joints, subject 3's 12: see real_targets)."""
-    result = real_targets.check_next_rep_after_lead_in(real_targets.MOCAP_S01)
+@pytest.mark.parametrize("name", [real_targets.MOCAP_S01, real_targets.MOCAP_S02, real_targets.MOCAP_S03])
+def test_a_motion_capture_persons_next_rep_flags_at_most_one_joint(name: str) -> None:
+    """Each subject's rep 2 against their rep 1 (subjects 2 and 3 flagged 2 and 12 joints while
+    their standing pose, not their pose at the trajectory's first step, was the tracker's origin)."""
+    result = real_targets.check_next_rep_after_lead_in(name)
     assert result.passed, result.detail
 
 
