@@ -318,14 +318,15 @@ def _resized(poses: np.ndarray, factor: float) -> np.ndarray:
 def test_a_persons_own_rep_recorded_at_another_resolution_flags_nothing(name: str, factor: float) -> None:
     """A recording's keypoints are in the pixels of the camera that made it (real OpenPose JSON of a
     1080p video; a person half as far away): the same rep at half or 2.25 times the size gives the
-    same verdict, and the same rep twice as fast at that size is reported faster."""
+    same verdict, and the same rep twice as fast at that size is reported faster. (At 2.25 times
+    the keypoints leave the coach's frame and `coach feedback` fits them into it first:
+    tests/test_coach_frame.py; at half, the recording is sized to the trajectory.)"""
     clip = load(name)
     attempt = clip.rep_keypoints(1, lead_in=LEAD_IN)
     here = feedback(clip.rep_keypoints(1), attempt)
     there = feedback(clip.rep_keypoints(1), _resized(attempt, factor))
     assert there["flagged"] == [] and len(there["reps"]) == 1, real_targets._rep_summary(there)
     assert there["reps"][0]["tempo"] == pytest.approx(here["reps"][0]["tempo"], abs=0.02)
-    assert there["scale"] == pytest.approx(factor * here["scale"], rel=0.02)
     fast = feedback(clip.rep_keypoints(1), _resized(every_other_frame(attempt), factor))
     assert len(fast["reps"]) == 1 and fast["reps"][0]["tempo"] >= real_targets.FASTER_TEMPO, \
         real_targets._rep_summary(fast)

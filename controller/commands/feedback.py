@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from adapters.openpose import read_sequence
+from adapters.coach_frame import read_keypoints
 from gwr.body25 import JOINTS
 from gwr.enrolment import NoRepError
 from gwr.params import GWRParams
@@ -154,9 +154,10 @@ def run(args: argparse.Namespace) -> int:
         if args.user is not None and args.user not in model.subnodes_[args.exercise]:
             raise ValueError(f"--user: {args.user!r} is not enrolled for {args.exercise!r} in {args.model}")
     else:
-        reference = read_sequence(args.reference, min_frames=2).keypoints
-    attempt = read_sequence(args.attempt).keypoints
-    baseline = read_sequence(args.baseline, min_frames=2).keypoints if args.baseline else None
+        reference = read_keypoints(args.reference, min_frames=2, width=params.width, height=params.height)
+    attempt = read_keypoints(args.attempt, width=params.width, height=params.height)
+    baseline = (read_keypoints(args.baseline, min_frames=2, width=params.width, height=params.height)
+                if args.baseline else None)
     score, learning = score_performance(reference, attempt, baseline, params, args.flag_fraction, model=model,
                                         exercise=args.exercise, user=args.user, fps=fps,
                                         reference_fps=reference_fps, baseline_fps=baseline_fps)

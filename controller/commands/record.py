@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from adapters.openpose import FILE_SUFFIX, read_sequence
+from adapters.coach_frame import read_keypoints
+from adapters.openpose import FILE_SUFFIX
 from adapters.pose_estimator import make_estimator
 from adapters.video import FRAME_SIZE, estimate_all, open_frames
 from controller.errors import UsageError
@@ -75,7 +76,7 @@ def check_args(args: argparse.Namespace) -> None:
 def read_demonstration(source: Path, fps: float | None) -> tuple[np.ndarray, float]:
     """Keypoints (n, 25, 3) of a video, an image folder or an OpenPose folder, and their frame rate."""
     if source.is_dir() and any(source.glob(f"*{FILE_SUFFIX}")):
-        return read_sequence(source).keypoints, fps or DEFAULT_FPS
+        return read_keypoints(source), fps or DEFAULT_FPS
     recording = open_frames(source)
     with make_estimator("mediapipe") as estimator:
         keypoints = estimate_all(estimator, recording.frames, size=FRAME_SIZE, total=recording.count,

@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from adapters.coach_frame import read_keypoints
 from adapters.frames import FrameFeed
 from adapters.naoqi import NaoqiRobot, redact_url
 from adapters.naoqi_camera import parse_resolution
 from adapters.netaddr import HEAD_TABLET_HOST
-from adapters.openpose import read_sequence
 from adapters.robot import FRAME_HEIGHT, FRAME_WIDTH, RobotConnectionError, RobotError
 from adapters.tablet import TabletServer
 from adapters.zenoh_bus import ZenohBus
@@ -96,7 +96,7 @@ def _pose_source(args: argparse.Namespace) -> tuple[str, Any]:
     folder = Path(args.pose_source)
     if not folder.is_dir():
         raise UsageError(f"--pose-source {folder}: not 'camera' and not a directory")
-    return "folder", read_sequence(folder).keypoints
+    return "folder", read_keypoints(folder)
 
 
 def run(args: argparse.Namespace) -> int:

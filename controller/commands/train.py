@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adapters.openpose import read_sequence
+from adapters.coach_frame import read_keypoints
 from controller.models import coaching_model
 from gwr.params import GWRParams
 from gwr.store import save_model
@@ -37,10 +37,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def reference_performance(directory: Path | None) -> np.ndarray:
-    """The expert's keypoints (n, 25, 3): an OpenPose folder, or the simulated avatar 01."""
+def reference_performance(directory: Path | None, params: GWRParams | None = None) -> np.ndarray:
+    """The expert's keypoints (n, 25, 3): an OpenPose folder (in the coach's frame), or the simulated avatar 01."""
     if directory is not None:
-        return read_sequence(directory, min_frames=2).keypoints
+        p = params or GWRParams()
+        return read_keypoints(directory, min_frames=2, width=p.width, height=p.height)
     return generate(DEFAULT_AVATAR, "correct")
 
 
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ValueError(f"{option}: {exc}") from None
     params = GWRParams(width=args.width, height=args.height, n_epochs=args.epochs).validate()
-    reference = reference_performance(args.reference)
+    reference = reference_performance(args.reference, params)
     model = train_model(reference, params, args.exercise, args.seed, args.fps)
     save_model(model, args.out)
     n_steps = len(model.trajectories_[args.exercise])
