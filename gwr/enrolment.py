@@ -8,15 +8,22 @@ the phase tracker (:func:`gwr.phase.align`); its best rep (the complete rep whos
 least) is read off at the time the path passes each step (poses interpolated between frames,
 so a camera delivering 10 frames a second still gives every step a pose), and the steps
 before and after the rep are the person's own standing pose.
+
+Where the path holds a step while the person moves on (a bottom deeper or longer than the
+expert's), the hold's frames are spread over the steps either side (:func:`spread_holds`): one
+subnode cannot stand for a pose that moves 14-19 px while the path holds.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from gwr.params import GWRParams
 from gwr.phase import Alignment, interpolate
 from gwr.reps import RepSpan
 
 EXTEND_S = 1.0
+HOLD_POSE_FACTOR = 2.0  # a hold the person moves more than this many d_t,pose in is spread (spread_holds)
+HOLD_PX = HOLD_POSE_FACTOR * GWRParams().d_pose_px
 
 
 class NoRepError(ValueError):
@@ -31,15 +38,46 @@ def best_rep(alignment: Alignment) -> RepSpan:
     return min(alignment.reps, key=lambda r: float(np.mean(alignment.cost[r.start_frame:r.end_frame + 1])))
 
 
+def spread_holds(path: np.ndarray, poses: np.ndarray, hold_px: float) -> np.ndarray:
+    """A non-decreasing path of phases (n,) of ``poses`` (n, 25, 2) made strictly increasing.
+
+    Where the path holds a step over frames in which the person moves more than ``hold_px`` (a
+    joint that far from where it was on the hold's first frame), the step is placed at the
+    middle of the hold and its frames are spread linearly over the steps either side: one
+    subnode cannot stand for them all. Other holds (a pause, a step the person stays near) keep
+    the step at their first frame; the holds at the two ends (the standing before and after) stay.
+    """
+    path = np.asarray(path, dtype=np.float64)
+    n = len(path)
+    frames = np.arange(n, dtype=np.float64)
+    if n > 2:
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(path) > 0) + 1))
+        ends = np.concatenate((starts[1:] - 1, [n - 1]))
+        run = np.repeat(np.arange(len(starts)), ends - starts + 1)
+        moved = np.linalg.norm(poses - poses[starts[run]], axis=-1).max(axis=-1)  # (n,)
+        spread = np.maximum.reduceat(moved, starts) > hold_px
+        spread[[0, -1]] = False
+        if spread.any():
+            kept = ~spread[run]
+            at = np.concatenate((frames[kept], 0.5 * (starts[spread] + ends[spread])))
+            value = np.concatenate((path[kept], path[starts[spread]]))
+            order = np.argsort(at, kind="stable")
+            path = np.interp(frames, at[order], value[order])
+    return path + 1e-9 * frames  # strictly increasing where the path holds
+
+
 def steps_from_rep(alignment: Alignment, rep: RepSpan, poses: np.ndarray, times: np.ndarray,
-                   standing: np.ndarray, parent: np.ndarray, scale: float = 1.0) -> np.ndarray:
+                   standing: np.ndarray, parent: np.ndarray, scale: float = 1.0,
+                   hold_px: float = HOLD_PX) -> np.ndarray:
     """The person's pose (n_steps, 25, 2) at each step of the ``parent`` trajectory (T, 25, 2).
 
     ``poses`` (n, 25, 2|3) and ``times`` (n,) are the aligned recording's; ``standing`` (25, 2|3)
     fills the steps the rep's path does not reach. A step between two frames is interpolated
     along the path, plus the parent trajectory's own curve between the two frames' phases (scaled
     to the person): at 8 frames a second a wrist rising on an arc moves 15 px between frames, and
-    the straight line between them would cut the arc by a pixel or more.
+    the straight line between them would cut the arc by a pixel or more. Where the path holds a
+    step while the person moves more than ``hold_px`` (the trajectory's pixels), the hold is
+    spread over the steps either side (:func:`spread_holds`).
     """
     parent = np.asarray(parent, dtype=np.float64)
     n_steps = len(parent)
@@ -50,9 +88,8 @@ def steps_from_rep(alignment: Alignment, rep: RepSpan, poses: np.ndarray, times:
     last = min([r.start_frame - 1 for r in others if r.start_frame > rep.end_frame], default=len(t_all) - 1)
     a = max(first, int(np.searchsorted(t_all, t_all[rep.start_frame] - EXTEND_S)), 0)
     b = min(last, int(np.searchsorted(t_all, t_all[rep.end_frame] + EXTEND_S, side="right")) - 1)
-    path = np.maximum.accumulate(alignment.phase[a:b + 1])
-    path = path + 1e-9 * np.arange(len(path))  # strictly increasing where the path holds
     xy = np.asarray(poses, dtype=np.float64)[a:b + 1, :, :2]
+    path = spread_holds(np.maximum.accumulate(alignment.phase[a:b + 1]), xy, hold_px * scale)
     steps = np.arange(n_steps, dtype=np.float64)
     hi = np.clip(np.searchsorted(path, steps, side="right"), 1, len(path) - 1) if len(path) > 1 \
         else np.zeros(n_steps, int)

@@ -11,7 +11,7 @@ import numpy as np
 
 from gwr.body25 import JOINTS
 from gwr.clock import utc_now
-from gwr.enrolment import best_rep, steps_from_rep
+from gwr.enrolment import HOLD_POSE_FACTOR, best_rep, steps_from_rep
 from gwr.feedback import body_scale, joint_errors, mean_error, rescale
 from gwr.filters import smooth_sequence
 from gwr.network import NO_EDGE, GrowingNetwork, as_poses
@@ -371,7 +371,8 @@ class SubnodeGWR(GrowingNetwork):
             standing = fill_missing(rec.standing[None])[0]
             if size != 1.0:
                 complete, standing = rescale(complete, 1.0 / size), rescale(standing, 1.0 / size)
-            poses = steps_from_rep(alignment, rep, complete, rec.times, standing, parent, scale * size)
+            poses = steps_from_rep(alignment, rep, complete, rec.times, standing, parent, scale * size,
+                                   hold_px=HOLD_POSE_FACTOR * self.params_.d_pose_px)
             self.subnodes_[exercise][user] = SubnodeSet(
                 user=user, exercise=exercise, weights=self.to_features(poses),
                 contexts=self.contexts_[traj].copy())
