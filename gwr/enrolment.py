@@ -9,7 +9,10 @@ least) is read off at the time the path passes each step (poses interpolated bet
 so a camera delivering 10 frames a second still gives every step a pose), and the steps
 before and after the rep are the person's own standing pose.
 
-Where the path holds a step while the person moves on (a bottom deeper or longer than the
+The person's standing is their own: their tallest, stillest frames before their best rep
+(:func:`own_standing`), not the frames most like another body's standing (a subject's start of
+the descent can look more like another subject's standing than their own standing does). Where
+the path holds a step while the person moves on (a bottom deeper or longer than the
 expert's), the hold's frames are spread over the steps either side (:func:`spread_holds`): one
 subnode cannot stand for a pose that moves 14-19 px while the path holds.
 """
@@ -17,13 +20,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from gwr.feedback import body_heights
 from gwr.params import GWRParams
 from gwr.phase import Alignment, interpolate
 from gwr.reps import RepSpan
+from gwr.stillness import STILL_FRAMES, STILL_PX_PER_FRAME, standing_pose, window_speeds
 
 EXTEND_S = 1.0
 HOLD_POSE_FACTOR = 2.0  # a hold the person moves more than this many d_t,pose in is spread (spread_holds)
 HOLD_PX = HOLD_POSE_FACTOR * GWRParams().d_pose_px
+STANDING_HEIGHT_SLACK = 0.03  # still frames this much shorter than the tallest still ones are not standing
 
 
 class NoRepError(ValueError):
@@ -36,6 +42,35 @@ def best_rep(alignment: Alignment) -> RepSpan:
         raise NoRepError("no complete rep found (the person must leave standing, go through the "
                          "exercise and come back to standing)")
     return min(alignment.reps, key=lambda r: float(np.mean(alignment.cost[r.start_frame:r.end_frame + 1])))
+
+
+def own_standing(alignment: Alignment, rep: RepSpan, keypoints: np.ndarray, times: np.ndarray,
+                 usable: np.ndarray) -> tuple[int, np.ndarray] | None:
+    """The person's own standing before ``rep`` of ``alignment``: (the frame that completes its
+    still window, the pose (25, 3)), or None when they were never still before it.
+
+    Of the windows of ``STILL_FRAMES`` + 1 still frames (:func:`gwr.stillness.window_speeds`)
+    between the previous rep's end and this rep's start where the person is about as tall as they
+    are at most (``STANDING_HEIGHT_SLACK``, the median of a window's heights), the stillest. A
+    person is tallest standing: a pause at the bottom is far shorter; and stillest then: the slow
+    start of a descent (arms rising first change little of the height) and the end of the way up
+    are still by the gate's measure, but move. Neither the first still frames (the end of a
+    previous rep's way up) nor those most like another body's standing.
+    """
+    first = max([r.end_frame + 1 for r in alignment.reps if r.end_frame < rep.start_frame], default=0)
+    seg = slice(first, rep.start_frame)
+    kp, ok = np.asarray(keypoints, dtype=np.float64)[seg], np.asarray(usable, bool)[seg]
+    k = STILL_FRAMES + 1
+    if len(kp) < k:
+        return None
+    speeds = window_speeds(kp, np.asarray(times, dtype=np.float64)[seg])
+    still = (speeds < STILL_PX_PER_FRAME) & np.lib.stride_tricks.sliding_window_view(ok, k).all(axis=1)
+    if not still.any():
+        return None
+    heights = np.median(np.lib.stride_tricks.sliding_window_view(body_heights(kp), k), axis=1)
+    tall = still & (heights >= (1.0 - STANDING_HEIGHT_SLACK) * heights[still].max())
+    at = int(np.argmin(np.where(tall, speeds, np.inf)))
+    return first + at + STILL_FRAMES, standing_pose(kp[at:at + k])
 
 
 def spread_holds(path: np.ndarray, poses: np.ndarray, hold_px: float) -> np.ndarray:

@@ -4,27 +4,29 @@ from __future__ import annotations
 import logging
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from gwr.body25 import JOINTS
 from gwr.clock import utc_now
-from gwr.enrolment import HOLD_POSE_FACTOR, best_rep, steps_from_rep
+from gwr.enrolment import HOLD_POSE_FACTOR, best_rep, own_standing, steps_from_rep
 from gwr.feedback import body_scale, joint_errors, mean_error, rescale
 from gwr.filters import smooth_sequence
 from gwr.network import NO_EDGE, GrowingNetwork, as_poses
 from gwr.params import GWRParams
-from gwr.phase import PhaseReference, align
+from gwr.phase import Alignment, PhaseReference, align
 from gwr.poses import fill_missing
 from gwr.scoring import (
+    Prepared,
     SequenceScore,
     check_performance,
     prepare,
     score_performance,
     sized,
 )
+from gwr.stillness import STILL_FRAMES
 
 logger = logging.getLogger(__name__)
 
@@ -340,8 +342,9 @@ class SubnodeGWR(GrowingNetwork):
                    fps: float = DEFAULT_FPS, force: bool = False) -> LearningResult:
         """Algorithm 2: grow subnodes from one baseline performance of a new user.
 
-        The baseline's standing pose (its first still frames) is compared with the trajectory's
-        first node and its subnodes (:meth:`select`); when :func:`learning_needed` says so, or
+        The baseline's standing pose (the person's own, still and tallest before their best rep:
+        :func:`gwr.enrolment.own_standing`) is compared with the trajectory's first node and its
+        subnodes (:meth:`select`); when :func:`learning_needed` says so, or
         ``force`` is set, a subnode is created for every trajectory step from the user's pose at
         that step, read off the best rep of the baseline aligned to the parent trajectory
         (:mod:`gwr.enrolment`), so a baseline with a lead-in, another tempo or several reps still
@@ -357,14 +360,14 @@ class SubnodeGWR(GrowingNetwork):
                                  self.params_, "baseline")
         rec = prepare(X_baseline, stamps, fps, "baseline",
                       standing_like=self.reference_poses(exercise)[0], params=self.params_)
+        parent = self.reference_poses(exercise)
+        ref = PhaseReference(parent, fps=self.exercise_fps(exercise))
+        rec, alignment = self._own_standing(rec, ref)
         chosen = self.select(rec.window, exercise)  # Algorithm 2 lines 1-2
         needed, reason = learning_needed(chosen, self.params_, self.learning_trigger)
         triggered = force or needed
         if triggered:
-            parent = self.reference_poses(exercise)
-            ref = PhaseReference(parent, fps=self.exercise_fps(exercise))
             scale = body_scale(rec.standing, parent[0], self.params_)
-            alignment = align(ref, rec.keypoints, rec.standing, rec.times, scale)
             rep = best_rep(alignment)
             # subnodes are whole poses: a joint the estimator missed for a few frames is filled in time
             complete = fill_missing(rec.keypoints, times=rec.times)
@@ -382,6 +385,25 @@ class SubnodeGWR(GrowingNetwork):
         logger.info("user %s on %s: %s: subnodes %s", user, exercise, reason,
                     "created" if triggered else "not needed")
         return LearningResult(bool(triggered), chosen.d_pose_px, chosen.user)
+
+    def _own_standing(self, rec: Prepared, ref: PhaseReference) -> tuple[Prepared, Alignment]:
+        """The baseline aligned to the parent trajectory from the person's own standing
+        (:func:`gwr.enrolment.own_standing`: their tallest, stillest frames before their best rep),
+        realigned when that is not the standing ``rec`` was prepared with."""
+        def aligned(r: Prepared) -> Alignment:
+            return align(ref, r.keypoints, r.standing, r.times, body_scale(r.standing, ref.expected[0], self.params_))
+
+        alignment = aligned(rec)
+        if not alignment.reps:
+            return rec, alignment
+        own = own_standing(alignment, best_rep(alignment), rec.keypoints, rec.times, rec.usable)
+        if own is None or own[0] == rec.standing_frame:
+            return rec, alignment
+        end, pose = own
+        logger.info("baseline: standing taken from frame %d, the person's own before their rep (not %d)",
+                    end, rec.standing_frame)
+        rec = replace(rec, standing_frame=end, window=rec.keypoints[max(0, end - STILL_FRAMES):end + 1], standing=pose)
+        return rec, aligned(rec)
 
     def forget_user(self, user: str) -> bool:
         """Remove ``user``'s subnodes of every exercise and their entries in ``history_``.
