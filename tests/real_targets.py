@@ -26,12 +26,16 @@ The UI-PRMD motion-capture clips (keypoints of a frontal virtual camera, no vide
 and next-rep checks on two more people; a recording with three complete reps counted (3 reps,
 and 2 once rep 1, the reference, is cut off); a forward lean (two people's "incorrect" squats,
 which also bring the knees in and lower the arms; subject 3's also go less deep) against their
-own correct rep 1.
+own correct rep 1; and, with another subject's rep 1 as the reference, a subject's rep 1 (after
+its lead-in) as their baseline (``coach feedback --baseline``): that very recording scored against
+the subnodes it made flags nothing and finds its rep where it is annotated, their rep 2 flags at
+most 1 joint, and their forward-leaning rep still flags the torso or the hips.
 """
 from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import json
 import tempfile
 from collections.abc import Callable
@@ -47,6 +51,7 @@ from tests.real_data import Clip, every_other_frame, load, write
 
 HOME, GYM, GYM_1REP = "cdc_half_squat_home", "fitnessscape_back_squat_gym", "fitnessscape_back_squat_gym_1rep"
 MOCAP_S01, MOCAP_S02, MOCAP_S03 = "uiprmd_deep_squat_s01", "uiprmd_deep_squat_s02", "uiprmd_deep_squat_s03"
+MOCAP_SUBJECTS = (MOCAP_S01, MOCAP_S02, MOCAP_S03)
 MOCAP_LEAN = {MOCAP_S02: "uiprmd_deep_squat_s02_incorrect", MOCAP_S03: "uiprmd_deep_squat_s03_incorrect"}
 TORSO_OR_HIPS = ("Neck", "RShoulder", "LShoulder", "MidHip", "RHip", "LHip")
 LEAD_IN = 10
@@ -55,6 +60,7 @@ FASTER_TEMPO = 1.3
 LEAN_DEG = 30.0  # the derived lean at the bottom of the rep: a person who folds forward
 MAX_LEAN_SWEPT = 45
 LEAN_LEAD_IN = LEAD_IN  # the attempt's standing lead-in, also where the lean's standing pose is taken
+REP_PLACE_SHARE = 0.15  # a rep found within this share of its length of where it is annotated
 
 
 @dataclass
@@ -92,6 +98,12 @@ def feedback(reference: np.ndarray, attempt: np.ndarray, *extra: str) -> dict[st
         if status != 0:
             raise RuntimeError(f"coach feedback exited {status}: {printed.strip()[-300:]}")
         return json.loads(out.read_text(encoding="utf-8"))
+
+
+def baseline_feedback(reference: np.ndarray, attempt: np.ndarray, baseline: np.ndarray) -> dict[str, Any]:
+    """``coach feedback --reference R --attempt A --baseline B``: the attempt on the baseline's subnodes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return feedback(reference, attempt, "--baseline", str(write(Path(tmp) / "baseline", baseline)))
 
 
 def _rep_summary(result: dict[str, Any]) -> str:
@@ -311,6 +323,37 @@ def check_forward_lean_mocap(clip: str = MOCAP_S02, tail: int = LEAD_IN) -> Resu
                   f"{_rep_summary(result)}", {"flagged": flagged, "reps": result.get("reps")})
 
 
+def check_baseline_on_its_own_subnodes(reference: str = MOCAP_S01, subject: str = MOCAP_S02, rep: int = 1) -> Result:
+    """``subject``'s rep 1 after its lead-in as their baseline against ``reference``'s rep 1; scored on
+    the subnodes it made, that very recording (``rep`` 1) flags nothing, their rep 2 at most
+    ``MAX_FLAGGED`` joints; one rep, found within ``REP_PLACE_SHARE`` of its length of its annotation."""
+    c = load(subject)
+    result = baseline_feedback(load(reference).rep_keypoints(1), c.rep_keypoints(rep, lead_in=LEAD_IN),
+                               c.rep_keypoints(1, lead_in=LEAD_IN))
+    flagged, reps, n = result["flagged"], result.get("reps") or [], c.rep(rep).n_frames
+    placed = len(reps) == 1 and abs(reps[0]["start_frame"] - LEAD_IN) <= REP_PLACE_SHARE * n and \
+        abs(reps[0]["end_frame"] - (LEAD_IN + n - 1)) <= REP_PLACE_SHARE * n
+    ok = placed and len(flagged) <= (0 if rep == 1 else MAX_FLAGGED)
+    what = "the baseline itself" if rep == 1 else f"rep {rep}"
+    return Result(f"{what} on the baseline's own subnodes ({subject} rep 1 as the baseline, {reference} the reference)",
+                  "pass" if ok else "fail",
+                  f"{len(flagged)} joints flagged ({', '.join(flagged) or 'none'}); {_rep_summary(result)} "
+                  f"(annotated {LEAD_IN}-{LEAD_IN + n - 1})", {"flagged": flagged, "reps": reps})
+
+
+def check_forward_lean_on_own_subnodes(reference: str = MOCAP_S01, subject: str = MOCAP_S02) -> Result:
+    """``subject``'s forward-leaning rep against the subnodes of their rep 1 (the baseline) on ``reference``'s rep 1."""
+    c, lean = load(subject), MOCAP_LEAN[subject]
+    result = baseline_feedback(load(reference).rep_keypoints(1), load(lean).rep_keypoints(1, lead_in=LEAD_IN, tail=LEAD_IN),
+                               c.rep_keypoints(1, lead_in=LEAD_IN))
+    flagged = result["flagged"]
+    hit = [j for j in TORSO_OR_HIPS if j in flagged]
+    return Result(f"visible forward lean flags the torso or the hips on the person's own subnodes ({lean}, "
+                  f"{reference} the reference)", "pass" if hit else "fail",
+                  f"torso/hip joints flagged: {', '.join(hit) or 'none'}; {len(flagged)} joints flagged in all; "
+                  f"{_rep_summary(result)}", {"flagged": flagged, "reps": result.get("reps")})
+
+
 TARGETS: tuple[Callable[[], Result], ...] = (
     check_own_rep_after_lead_in,
     lambda: check_own_rep_after_lead_in(GYM),
@@ -328,6 +371,9 @@ TARGETS: tuple[Callable[[], Result], ...] = (
     *(lambda c=c: check_next_rep_after_lead_in(c) for c in (MOCAP_S01, MOCAP_S02, MOCAP_S03)),
     *(lambda c=c: check_three_rep_recording(c) for c in (MOCAP_S01, MOCAP_S02, MOCAP_S03)),
     *(lambda c=c, t=t: check_forward_lean_mocap(c, t) for c in MOCAP_LEAN for t in (LEAD_IN, 0)),
+    *(lambda r=r, s=s, n=n: check_baseline_on_its_own_subnodes(r, s, n)
+      for r, s in itertools.permutations(MOCAP_SUBJECTS, 2) for n in (1, 2)),
+    *(lambda r=r, s=s: check_forward_lean_on_own_subnodes(r, s) for s in MOCAP_LEAN for r in MOCAP_SUBJECTS if r != s),
     lambda: check_forward_lean(GYM),
     lambda: check_forward_lean(HOME, flat=True),
     lambda: check_forward_lean(GYM, flat=True),

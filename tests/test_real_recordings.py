@@ -466,3 +466,33 @@ def test_a_visible_forward_lean_flags_the_torso_or_the_hips(name: str) -> None:
     result = real_targets.check_forward_lean_mocap(name)
     assert result.passed, result.detail
     assert len(result.data["reps"]) == 1
+
+
+OTHER_SUBJECT_PAIRS = list(itertools.permutations(real_targets.MOCAP_SUBJECTS, 2))
+
+
+def _pair_id(pair: tuple[str, str]) -> str:
+    reference, subject = (name.rsplit("_", 1)[1] for name in pair)
+    return f"{subject} on {reference}"
+
+
+@pytest.mark.parametrize("rep", [1, 2], ids=["the baseline itself", "rep 2"])
+@pytest.mark.parametrize("pair", OTHER_SUBJECT_PAIRS, ids=_pair_id)
+def test_a_baseline_scored_on_its_own_subnodes_flags_nothing_and_finds_its_rep(pair: tuple[str, str],
+                                                                              rep: int) -> None:
+    """Another subject's rep 1 is the reference, the subject's rep 1 (after its lead-in) their baseline:
+    the subnodes are made from that very recording, so it flags nothing (their rep 2 at most one
+    joint), with its one rep where it is annotated. Subject 2 on subject 1 flagged 12 joints when the
+    baseline's standing was the frame most like the other body's standing (mid-descent, frame 17),
+    and subject 2 on subject 3 15 when one subnode stood for a bottom that moves 19 px as the path
+    holds a step."""
+    result = real_targets.check_baseline_on_its_own_subnodes(*pair, rep)
+    assert result.passed, result.detail
+
+
+@pytest.mark.parametrize("pair", [(r, s) for s in real_targets.MOCAP_LEAN for r in real_targets.MOCAP_SUBJECTS if r != s],
+                         ids=_pair_id)
+def test_a_visible_forward_lean_still_flags_the_torso_or_the_hips_on_the_persons_own_subnodes(
+        pair: tuple[str, str]) -> None:
+    result = real_targets.check_forward_lean_on_own_subnodes(*pair)
+    assert result.passed, result.detail
