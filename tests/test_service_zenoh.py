@@ -206,25 +206,31 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_a_replica_whose_zenoh_session_will_not_close_still_exits_on_sigterm(model_path: Path,
-                                                                            tmp_path: Path) -> None:
-    """A session left open can hold the interpreter's exit: the replica says so and leaves, status 1,
-    with the robots' tokens withdrawn and the profiles flushed before."""
+def _serve_then_sigterm(script: str, model_path: Path, tmp_path: Path) -> tuple[int, str]:
+    """``coach serve --robots r1`` run by ``script``, stopped by SIGTERM as soon as it says it
+    serves: its exit status and what it wrote to stderr (the deadline only detects a hang)."""
     proc = subprocess.Popen(
-        [sys.executable, "-c", _SESSION_STUCK, "serve", "--model", str(model_path), "--robots", "r1",
+        [sys.executable, "-c", script, "serve", "--model", str(model_path), "--robots", "r1",
          "--data-dir", str(tmp_path / "data")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         line = proc.stdout.readline()
         assert re.search(r"serving r1 on tcp/127\.0\.0\.1:\d+", line), (line, proc.poll())
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=WAIT_S) == 1  # the deadline only detects a hang
-        err = proc.stderr.read()
-        assert "stopped (the zenoh session would not close)" in err, err
+        status = proc.wait(timeout=WAIT_S)
+        return status, proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.wait(timeout=10)
+
+
+def test_a_replica_whose_zenoh_session_will_not_close_still_exits_on_sigterm(model_path: Path,
+                                                                            tmp_path: Path) -> None:
+    """A session left open can hold the interpreter's exit: the replica says so and leaves, status 1,
+    with the robots' tokens withdrawn and the profiles flushed before."""
+    status, err = _serve_then_sigterm(_SESSION_STUCK, model_path, tmp_path)
+    assert status == 1 and "stopped (the zenoh session would not close)" in err, (status, err)
 
 
 _SLOW_SETUP = """
@@ -240,17 +246,5 @@ def test_sigterm_right_after_the_service_says_it_serves_stops_it_cleanly(model_p
     """A stop asked for while the serving loop is still being set up is kept: exit 0, "stopped",
     not a death by the signal's default action (status -15) with the robots' tokens left to expire.
     The set-up is made to take half a second (``gc.freeze`` slowed), so the signal lands in it."""
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _SLOW_SETUP, "serve", "--model", str(model_path), "--robots", "r1",
-         "--data-dir", str(tmp_path / "data")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        line = proc.stdout.readline()
-        assert re.search(r"serving r1 on tcp/127\.0\.0\.1:\d+", line), (line, proc.poll())
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=WAIT_S) == 0
-        assert "stopped" in proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
+    status, err = _serve_then_sigterm(_SLOW_SETUP, model_path, tmp_path)
+    assert status == 0 and "stopped" in err, (status, err)
