@@ -132,10 +132,12 @@ def joint_errors(observed: np.ndarray, expected: np.ndarray, params: GWRParams,
     observed = np.asarray(observed, dtype=np.float64)
     expected = np.asarray(expected, dtype=np.float64)
     present = present_mask(observed)
-    if roll is not None and np.count_nonzero(present) == present.size:
+    if roll is None:  # the roll estimated per frame: the general alignment
+        return aligned_errors(observed, present, expected, params, roll)
+    if np.count_nonzero(present) == present.size:
         return _errors_every_joint_seen(observed, expected, params.max_shift_px, roll)
     seen = present.all(axis=1)
-    if roll is None or not seen.any():
+    if not seen.any():
         return aligned_errors(observed, present, expected, params, roll)
     rolls = np.broadcast_to(np.asarray(roll, dtype=np.float64), seen.shape)
     err = np.empty(present.shape)

@@ -356,11 +356,9 @@ class SubnodeGWR(GrowingNetwork):
         as_poses(X_baseline, "baseline")  # shape, length and finiteness, with messages naming it
         # tracked at the trajectory's size (a recording of another camera or resolution); the
         # subnodes are the person's own poses, at their own size
-        X_baseline, size = sized(check_performance(X_baseline, "baseline"), self.reference_poses(exercise)[0],
-                                 self.params_, "baseline")
-        rec = prepare(X_baseline, stamps, fps, "baseline",
-                      standing_like=self.reference_poses(exercise)[0], params=self.params_)
         parent = self.reference_poses(exercise)
+        X_baseline, size = sized(check_performance(X_baseline, "baseline"), parent[0], self.params_, "baseline")
+        rec = prepare(X_baseline, stamps, fps, "baseline", standing_like=parent[0], params=self.params_)
         ref = PhaseReference(parent, fps=self.exercise_fps(exercise))
         rec, alignment = self._own_standing(rec, ref)
         chosen = self.select(rec.window, exercise)  # Algorithm 2 lines 1-2
