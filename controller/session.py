@@ -20,7 +20,8 @@ What comes from the service (``coach/<robot>/events``, decoded once into the typ
 - :class:`~gwr.messages.PersonLost`: ``person_lost``; the liveliness token ``coach/<robot>/service``
   gives ``service_lost`` / ``service_back``;
 - :class:`~gwr.messages.Selected`: a known user whose body no longer fits (``learning_needed``)
-  fires ``body_changed``, and ``needs_enrollment`` holds again, once per session.
+  fires ``body_changed``, and ``needs_enrollment`` holds again, once per session, and never after
+  an enrolment of this session.
 
 What Pepper says is the behaviour's phrases (:mod:`controller.phrases`); what the session keeps
 is :mod:`controller.records`. Every state entered is logged and published as
@@ -263,6 +264,7 @@ class CoachSession:
                 self.record.profile_saved = event.profile_saved
                 self.control.mode = "idle"
                 self._enrolled = True
+                self._body_checked = True  # learnt just now from the body standing there
                 self.enqueue("enrollment_done")
             case Selected():
                 self._on_selection(event)
@@ -285,7 +287,9 @@ class CoachSession:
         """A known user whose body no longer fits their subnodes: back to enrolment (once).
 
         Whether it fits is the service's verdict (``learning_needed``, Algorithm 2's trigger as the
-        service applies it); the session has no rule of its own."""
+        service applies it); the session has no rule of its own. A user enrolled in this session is
+        not asked again: their subnodes are seconds old, and a real person's standing differs from
+        the baseline's by a hanging wrist's swing, which the trigger may read as another body."""
         if not event.learning_needed:
             return
         if self.needs_enrollment or self._body_checked or self.control.mode != "exercise":

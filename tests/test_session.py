@@ -372,6 +372,19 @@ def test_a_known_user_whose_body_changed_enrolls_again_once():
     run(main())
 
 
+def test_a_user_enrolled_in_this_session_is_not_enrolled_again():
+    async def main():
+        async with Harness(enrolled=False, reps=10) as h:
+            await h.positioned_in_exercise()
+            assert h.service.controls == ["enroll", "start"]
+            h.service.emit("selected", user="ana", first_frame_d_pose_px=4.3, learning_needed=True,
+                           learning_rule="RWrist 12.3 px > 10 px on the first frame (any_joint rule; mean 4.3 px)")
+            await settle(h.session)
+            assert h.session.machine.state == "session_exercise_rep" and h.service.controls == ["enroll", "start"]
+            assert sum(s.startswith("First, do one slow squat") for s in h.said()) == 1
+    run(main())
+
+
 def test_a_known_user_who_still_fits_is_not_enrolled_again():
     async def main():
         async with Harness(enrolled=True, reps=10) as h:
