@@ -14,7 +14,12 @@ Per pose (:meth:`RobotState.observe`), in order:
 
 The per-joint red threshold (:func:`gwr.feedback.joint_thresholds`) follows the person's
 wobble, measured on their still frames outside reps (the selection window first, then every
-still stretch between reps, the last ``NOISE_FRAMES`` of them).
+still stretch between reps, the last ``NOISE_FRAMES`` of them). Wobble measured over less than
+``NOISE_MIN_S`` of standing is no measure yet: an estimator's wobble drifts over seconds, and the
+0.2-0.6 s a selection window spans reads it a half to a third of what the next rest does, so a
+first rep judged on it alone was red for noise. Until then each joint's wobble counts as the
+``max_noise_px`` cap. Someone who stood where they stand now when a control came (an enrolment
+followed by ``start``) keeps the wobble measured before it.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from gwr.body25 import JOINTS
 from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
 from gwr.filters import OneEuroFilter, pooled_noise_floor, smooth_sequence
 from gwr.params import GWRParams
@@ -40,6 +46,7 @@ logger = logging.getLogger(__name__)
 
 ENROLL_BUFFER_FRAMES = 3000  # 100 s at 30 fps: the longest baseline an enrolment can record
 NOISE_FRAMES = 90  # still frames outside reps kept to measure the wobble
+NOISE_MIN_S = 1.0  # seconds of still frames below which the wobble is not yet measured
 STANDING_PLAUSIBLE_PX = 30.0  # a still pose farther than this from standing (scaled) is not standing
 
 
@@ -70,12 +77,14 @@ class RobotState:
     thresholds: np.ndarray | None = None  # (25,) red threshold per joint
     noise_frames: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))
     noise_runs: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # run id of each
+    noise_dt: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # seconds each stands for
     rep: list[tuple[np.ndarray, float, float, float]] = field(default_factory=list)  # pose as received, clock, phase, stamp
     rep_frame: int = 0  # frames since the rep in progress started
     recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
     red_votes: np.ndarray = field(default_factory=lambda: np.zeros(25, np.uint8))  # recent_red's sum, per joint
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
     before_control: list[tuple[np.ndarray, float]] = field(default_factory=list)  # recent_raw at the last control
+    wobble_before: list[tuple[np.ndarray, int, float]] = field(default_factory=list)  # noise frames then
     enroll_frames: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
     enroll_stamps: deque = field(default_factory=lambda: deque(maxlen=ENROLL_BUFFER_FRAMES))
     enroll_until: float | None = None  # tracker clock at which the enrolment recording stops
@@ -89,6 +98,7 @@ class RobotState:
     _run: int = 0
     _noise_kept: int = 0  # still frames ever kept for the wobble (the absolute index of the next one)
     _noise_floors: dict = field(default_factory=dict)  # run -> (first frame, frames, its pooled floor)
+    _wobble_measured: bool = False  # NOISE_MIN_S of still frames are kept
 
     @property
     def reps(self) -> int:
@@ -101,16 +111,19 @@ class RobotState:
         still while Pepper asked for a squat and starts at once is not asked to stand still again
         (the control reaches the service a moment after they heard it)."""
         before = [] if self.lost else list(self.recent_raw)
+        wobble = [] if self.lost else list(zip(self.noise_frames, self.noise_runs, self.noise_dt))
         self.forget_person()
         self.mode, self.user, self.exercise = mode, user, exercise
         self.reps_before = 0
-        self.before_control = before
+        self.before_control, self.wobble_before = before, wobble
 
     def stood_before(self, keypoints: np.ndarray, same_px: float) -> None:
         """The first usable pose after a control: when every joint seen in it is within ``same_px``
         of where it stood just before the control (the median of those poses), those poses count
-        towards the stillness gate, one frame short of its window, so this pose can complete it."""
+        towards the stillness gate, one frame short of its window, so this pose can complete it,
+        and the wobble measured before the control counts as measured."""
         before, self.before_control = self.before_control, []
+        wobble, self.wobble_before = self.wobble_before, []
         if not before or not self.still.frames:
             return
         standing = standing_pose(np.stack([kp for kp, _ in before]))
@@ -119,6 +132,8 @@ class RobotState:
             return  # another pose than before (another person, or the same standing otherwise)
         for kp, stamp in before[-self.still.frames:]:
             self.still.update(kp, stamp)
+        for frame, run, dt in wobble:
+            self._keep_noise(frame, dt, run)
         since = list(self.recent_raw)  # this pose (received after the control)
         self.recent_raw.clear()
         self.recent_raw.extend(before + since)  # in the order received: an enrolment starts with them
@@ -134,17 +149,21 @@ class RobotState:
         self.enroll_until = None
         self.noise_frames.clear()
         self.noise_runs.clear()
+        self.noise_dt.clear()
         self._noise_floors.clear()
+        self._wobble_measured = False
         self.still.reset()
         self.filter.reset()
         self.recent_red.clear()
         self.red_votes[:] = 0
         self.recent_raw.clear()
-        self.before_control = []
+        self.before_control, self.wobble_before = [], []
 
     # ------------------------------------------------------------------ per pose
-    def begin(self, chosen: Selection, followed: Followed, window: np.ndarray, params: GWRParams) -> None:
-        """Start following ``chosen`` from the still ``window`` (k, 25, 3) of filtered frames."""
+    def begin(self, chosen: Selection, followed: Followed, window: np.ndarray, params: GWRParams,
+              frame_s: float = 1.0 / 30.0) -> None:
+        """Start following ``chosen`` from the still ``window`` (k, 25, 3) of filtered frames,
+        ``frame_s`` seconds apart."""
         standing = standing_pose(window)
         self.selection, self.followed, self.standing = chosen, followed, standing
         self.scale = body_scale(standing, followed.expected[0], params)
@@ -152,12 +171,13 @@ class RobotState:
         self.tracker = PhaseTracker(followed.reference, standing, self.scale)
         self._run += 1
         for frame in window:
-            self._keep_noise(frame)
+            self._keep_noise(frame, frame_s)
         self.update_thresholds(params)
 
-    def _keep_noise(self, frame: np.ndarray) -> None:
+    def _keep_noise(self, frame: np.ndarray, dt: float, run: int | None = None) -> None:
         self.noise_frames.append(frame)
-        self.noise_runs.append(self._run)
+        self.noise_runs.append(self._run if run is None else run)
+        self.noise_dt.append(dt)
         self._noise_kept += 1
 
     def update_thresholds(self, params: GWRParams) -> None:
@@ -183,6 +203,9 @@ class RobotState:
             self._noise_floors = floors
             with np.errstate(invalid="ignore"):
                 noise = np.sqrt(np.nanmean(np.stack(pooled) ** 2, axis=0))
+        self._wobble_measured = sum(self.noise_dt) >= NOISE_MIN_S
+        if not self._wobble_measured:
+            noise = np.full(25, params.max_noise_px)
         self.thresholds = joint_thresholds(params, noise)
 
     def tracked(self, update: PhaseUpdate, filtered: np.ndarray, still: bool, params: GWRParams) -> PhaseUpdate:
@@ -192,7 +215,9 @@ class RobotState:
             self.update_thresholds(params)
             self._run += 1
         elif update.measures_wobble and still:
-            self._keep_noise(filtered)
+            self._keep_noise(filtered, update.dt)
+            if not self._wobble_measured and sum(self.noise_dt) >= NOISE_MIN_S:
+                self.update_thresholds(params)  # a measure at last: the overlay need not wait for a rep
         return update
 
     def rep_so_far(self, raw: np.ndarray, stamp: float, update: PhaseUpdate) -> None:
@@ -218,13 +243,21 @@ class RobotState:
         rep, before this verdict).
         """
         clock = np.array([c for _, c, _, _ in self.rep])
+        followed = self.followed
         frames = smooth_sequence(np.stack([f for f, _, _, _ in self.rep]), clock)
         live = np.array([p for _, _, p, _ in self.rep])
-        followed = self.followed
         phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
         errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale,
                               tolerance=timing_tolerance(clock, params, followed.reference.fps))
         red = red_joints(errors, params, thresholds)
+        if logger.isEnabledFor(logging.DEBUG):  # why a rep was red: its errors against the thresholds
+            limit = joint_thresholds(params, None) if thresholds is None else thresholds
+            share = red.mean(axis=0)
+            logger.debug("%s: rep of %d frames, red thresholds %.1f-%.1f px (%d still frames); red in over "
+                         "a fifth of its frames (share, mean error, threshold): %s", self.robot, len(frames),
+                         limit.min(), limit.max(), len(self.noise_frames),
+                         {JOINTS[j]: (round(float(share[j]), 2), round(float(np.nanmean(errors[:, j])), 1),
+                                      round(float(limit[j]), 1)) for j in np.flatnonzero(share > 0.2)})
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
                 **rep_summary(errors, red, params, tempo)}

@@ -180,9 +180,10 @@ class PoseRounds:
         if far > STANDING_PLAUSIBLE_PX:  # still, but not standing (the bottom of a squat)
             logger.debug("%s: still %.1f px from standing: not a standing pose", st.robot, far)
             return
+        frame_s = st.still.frame_s
         st.still.reset()  # after a person_lost, they must stand still again
         chosen = self.model.select(window, st.exercise, st.user or None)
-        st.begin(chosen, self._followed(st.exercise, chosen.user, chosen.expected), window, self.params)
+        st.begin(chosen, self._followed(st.exercise, chosen.user, chosen.expected), window, self.params, frame_s)
         own = bool(st.user) and chosen.user == st.user  # their body may have changed: a wider margin
         needed, reason = learning_needed(chosen, self.params, self.model.learning_trigger,
                                          joint_px=OWN_BODY_JOINT_FACTOR * self.params.d_pose_px if own else None)

@@ -98,6 +98,14 @@ class StillnessGate:
         """The frames of the current window (k, 25, 3)."""
         return np.stack(self._window)
 
+    @property
+    def frame_s(self) -> float:
+        """Seconds per frame of the current window by its stamps (1/30 s where they are no clock)."""
+        stamps = list(self._stamps)
+        if len(stamps) >= 2 and None not in stamps and stamps[-1] > stamps[0]:
+            return (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+        return 1.0 / REFERENCE_FPS
+
     def update(self, keypoints: np.ndarray | None, stamp: float | None = None) -> bool:
         """Take the next frame (25, 2|3), None when unusable; True when the person stands still."""
         return update_many([self], [keypoints], [stamp])[0]

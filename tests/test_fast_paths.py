@@ -150,8 +150,8 @@ def test_thresholds_kept_from_earlier_runs_are_the_ones_measured_afresh() -> Non
         for _ in range(int(rng.integers(3, 130))):
             frame = rng.normal(200.0, 1.0 + run % 3, (25, 3))
             frame[:, 2] = rng.uniform(size=25) > 0.02
-            kept._keep_noise(frame)
-            fresh._keep_noise(frame)
+            kept._keep_noise(frame, 1 / 30)
+            fresh._keep_noise(frame, 1 / 30)
             if rng.uniform() < 0.3:
                 kept.update_thresholds(params)
                 fresh._noise_floors.clear()
