@@ -78,8 +78,10 @@ def test_a_real_person_on_the_robots_camera_is_positioned_enrolled_and_counted(t
     states = report["states"]
     assert states.index("session_positioning") < states.index("session_enrollment") < states.index("session_exercise")
     assert report["camera"]["fps"] >= 8.0, report["camera"]
+    poses = report["poses"]  # each newest frame estimated once: never more poses than frames
+    assert 0 < poses["estimated"] <= report["camera"]["frames"] and poses["fps"] <= report["camera"]["fps"] * 1.1
     reps = report["reps"]
-    assert len(reps) == REPS, reps
+    assert len(reps) == REPS, (reps, poses)
     flagged = [r for r in reps if r["flagged"] or r["dominant"] is not None]
-    assert len(flagged) <= REPS // 3, reps  # the bar: at most a third, on her own reference
+    assert len(flagged) <= REPS // 3, (reps, poses)  # the bar: at most a third, on her own reference
     assert left == {} and refused == [], (left, refused)

@@ -159,13 +159,15 @@ async def _run(args: argparse.Namespace, behaviour: Behaviour, model: SubnodeGWR
         wiring = open_session(behaviour, place, robot=robot, bus=bus, service=service, tablet=tablet, feed=feed,
                               signals=signals, robot_id=robot_id, user=args.user, enrolled=enrolled)
         session = wiring.session
-        publish = wiring.run_beside(_camera(bus, robot_id, feed, source) if kind == "camera"
+        estimated: list[float] = []  # when each camera pose was published
+        publish = wiring.run_beside(_camera(bus, robot_id, feed, source, estimated) if kind == "camera"
                                     else _replay(bus, robot_id, source))
         publish.add_done_callback(lambda t: not t.cancelled() and session.running
                                   and session.request_stop("poses ended"))
         record = await coach(wiring, SESSION_TIMEOUT_S)
         await release(wiring)
-        return conclude(wiring, place, record, model, started, robot=redact_url(args.robot), pose_source=kind,
+        extra = {"poses": _pose_rate(estimated)} if kind == "camera" else {}
+        return conclude(wiring, place, record, model, started, robot=redact_url(args.robot), pose_source=kind, **extra,
                         tablet_page=_tablet_report(tablet, args.tablet_host, tablet_note),
                         robot_settings={"problems": list(robot.autonomy.problems)})
 
@@ -211,12 +213,21 @@ async def _replay(bus: ZenohBus, robot_id: str, poses: np.ndarray) -> None:
     logger.info("pose replay finished (%d frames)", len(poses))
 
 
-async def _camera(bus: ZenohBus, robot_id: str, feed: FrameFeed, estimator: Any) -> None:
-    """Estimate poses from the camera's frames and publish them, each newest frame once."""
+def _pose_rate(published: list[float]) -> dict[str, Any]:
+    """Poses the estimator gave and their rate: below the camera's when the estimator cannot keep
+    up (a busy machine), which the tempo and the stillness gate feel first."""
+    span = published[-1] - published[0] if len(published) >= 2 else 0.0
+    return {"estimated": len(published), "fps": round((len(published) - 1) / span, 2) if span > 0 else 0.0}
+
+
+async def _camera(bus: ZenohBus, robot_id: str, feed: FrameFeed, estimator: Any, published: list[float]) -> None:
+    """Estimate poses from the camera's frames and publish them, each newest frame once; the
+    time of each publication is appended to ``published``."""
     pose_key, seq, seen = key(robot_id, "pose"), 0, 0
     while True:
         frame = await feed.next(seen)
         seen = frame.seq
         keypoints = await asyncio.to_thread(estimator.estimate, frame.image)
         bus.publish(pose_key, _pose_message(seq, keypoints, frame.taken))  # stamped when asked for
+        published.append(time.monotonic())
         seq += 1
