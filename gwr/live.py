@@ -35,9 +35,15 @@ from gwr.body25 import JOINTS
 from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
 from gwr.filters import OneEuroFilter, pooled_noise_floor, smooth_sequence
 from gwr.params import GWRParams
-from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, refine
+from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, align, refine
 from gwr.positioning import confident
-from gwr.scoring import frame_errors, timing_tolerance
+from gwr.scoring import (
+    ORIGIN_SEARCH_S,
+    frame_errors,
+    origin_search,
+    starts_in_motion,
+    timing_tolerance,
+)
 from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
 from gwr.verdict import rep_summary
@@ -48,6 +54,8 @@ ENROLL_BUFFER_FRAMES = 3000  # 100 s at 30 fps: the longest baseline an enrolmen
 NOISE_FRAMES = 90  # still frames outside reps kept to measure the wobble
 NOISE_MIN_S = 1.0  # seconds of still frames below which the wobble is not yet measured
 STANDING_PLAUSIBLE_PX = 30.0  # a still pose farther than this from standing (scaled) is not standing
+LEAD_FRAMES = 40  # frames kept before a rep, where its trajectory's first step is looked for
+ORIGIN_CANDIDATES = 10  # poses of those tried as the origin (every k-th), once per tracker
 
 
 @dataclass
@@ -56,6 +64,10 @@ class Followed:
 
     expected: np.ndarray  # (T, 25, 2) px
     reference: PhaseReference
+    in_motion: bool = field(init=False)  # its first step is already on the way down
+
+    def __post_init__(self) -> None:
+        self.in_motion = starts_in_motion(self.expected, self.reference.fps)
 
 
 @dataclass
@@ -80,6 +92,7 @@ class RobotState:
     noise_dt: deque = field(default_factory=lambda: deque(maxlen=NOISE_FRAMES))  # seconds each stands for
     rep: list[tuple[np.ndarray, float, float, float]] = field(default_factory=list)  # pose as received, clock, phase, stamp
     rep_frame: int = 0  # frames since the rep in progress started
+    lead: deque = field(default_factory=lambda: deque(maxlen=LEAD_FRAMES))  # (pose, clock) before the rep
     recent_red: deque = field(default_factory=deque)  # raw red joints of the last frames (debounce)
     red_votes: np.ndarray = field(default_factory=lambda: np.zeros(25, np.uint8))  # recent_red's sum, per joint
     recent_raw: deque = field(default_factory=lambda: deque(maxlen=STILL_FRAMES + 2))  # (pose, stamp) received
@@ -144,6 +157,7 @@ class RobotState:
             self.reps_before += self.tracker.reps
         self.selection = self.followed = self.tracker = self.standing = self.thresholds = None
         self.rep, self.rep_frame = [], 0
+        self.lead.clear()
         self.enroll_frames.clear()
         self.enroll_stamps.clear()
         self.enroll_until = None
@@ -228,6 +242,8 @@ class RobotState:
         if update.in_rep or update.finished:
             self.rep.append((raw, update.clock, update.phase, stamp))
             self.rep_frame += 1
+        else:
+            self.lead.append((raw, update.clock))
 
     def rep_verdict(self, params: GWRParams, tempo: float, thresholds: np.ndarray | None) -> dict[str, Any]:
         """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
@@ -244,6 +260,8 @@ class RobotState:
         """
         clock = np.array([c for _, c, _, _ in self.rep])
         followed = self.followed
+        if followed.in_motion and self.tracker is not None and self.tracker.reps == 1:
+            tempo = self._first_rep_origin(params, tempo)
         frames = smooth_sequence(np.stack([f for f, _, _, _ in self.rep]), clock)
         live = np.array([p for _, _, p, _ in self.rep])
         phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
@@ -261,6 +279,38 @@ class RobotState:
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
                 **rep_summary(errors, red, params, tempo)}
+
+    def _first_rep_origin(self, params: GWRParams, tempo: float) -> float:
+        """The first rep's tempo, and the origin the tracker measures the person from afterwards,
+        for a trajectory whose first step is already in motion (:func:`gwr.scoring.rep_origin`,
+        live): the pose before the rep, up to ``ORIGIN_SEARCH_S``, whose alignment of the rep
+        costs least. From the still standing pose the person reads ahead going down and behind
+        coming up, 5-10 % slow: a rep 1.6x the expert's read 1.47. Once per tracker, after the
+        rep's last frame: a few alignments of a second and a rep (0.1-0.2 s on this machine)."""
+        start = self.rep[0][1]
+        lead = [(f, c) for f, c in self.lead if start - ORIGIN_SEARCH_S - STILL_FRAMES / 30.0 <= c < start]
+        if not lead:
+            return tempo
+        clock = np.array([c for _, c in lead] + [c for _, c, _, _ in self.rep])
+        frames = smooth_sequence(np.stack([f for f, _ in lead] + [f for f, _, _, _ in self.rep]), clock)
+        ahead = len(lead)
+        rows, ref = slice(ahead, len(frames)), self.followed.reference
+        first = align(ref, frames, self.standing, clock, self.scale)
+        if len(first.reps) != 1:
+            return tempo
+        seen = int((self.standing[:, 2] > 0).sum())
+        near = np.flatnonzero((clock[:ahead] >= start - ORIGIN_SEARCH_S) & ((frames[:ahead, :, 2] > 0).sum(axis=1) >= seen))
+        candidates = near[::max(1, -(-len(near) // ORIGIN_CANDIDATES))]
+        best, scale, trial = origin_search(ref, frames, clock, rows, candidates, self.scale,
+                                           float(np.mean(first.cost[rows])), params)
+        if trial is None:
+            return first.reps[0].tempo
+        logger.info("%s: the trajectory starts in motion: the person is measured from their pose %.2f s before "
+                    "the rep (scale %.3f); first rep tempo %.3f (%.3f from standing)", self.robot,
+                    start - clock[best], scale, trial.reps[0].tempo, tempo)
+        self.standing, self.scale = frames[best], scale
+        self.tracker.reanchor(frames[best], scale)
+        return trial.reps[0].tempo
 
     def describe(self) -> dict[str, Any]:
         return {"mode": self.mode, "user": self.user, "exercise": self.exercise, "reps": self.reps}

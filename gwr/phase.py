@@ -276,6 +276,11 @@ class PhaseTracker:
     def in_rep(self) -> bool:
         return self.counter.in_rep
 
+    def reanchor(self, standing: np.ndarray, scale: float) -> None:
+        """Measure the person from another origin from the next pose on: their pose at the
+        trajectory's first step, once a finished rep has shown it (:mod:`gwr.live`)."""
+        self.observer = PartObserver(standing, scale, self.ref.part_range)
+
     def update(self, keypoints: np.ndarray, stamp: float | None = None) -> PhaseUpdate:
         """Take the next pose (25, 3) stamped ``stamp`` seconds (:func:`track_many` of one)."""
         return track_many([self], np.asarray(keypoints, dtype=np.float64)[None], [stamp])[0]

@@ -241,6 +241,24 @@ def starts_in_motion(expected: np.ndarray, fps: float) -> bool:
     return bool(speeds.size) and bool(speeds[0] > IN_MOTION_SHARE * speeds.max())
 
 
+def origin_search(reference: PhaseReference, keypoints: np.ndarray, times: np.ndarray, rows: slice,
+                  candidates: np.ndarray, scale: float, least: float,
+                  params: GWRParams) -> tuple[int | None, float, Alignment | None]:
+    """Among the frames ``candidates`` of a stretch (n, 25, 3) stamped ``times``, the one whose
+    pose as the origin aligns the rep at ``rows`` at a cost below ``least`` and least of all,
+    finding that one rep: its index, its body scale and that alignment (None, ``scale``, None
+    when none does). Offline (:func:`rep_origin`) and live (a robot's first rep, :mod:`gwr.live`)."""
+    best, best_scale, best_alignment = None, scale, None
+    for f in candidates:
+        pose = keypoints[f]
+        s = body_scale(pose, reference.expected[0], params)
+        trial = align(reference, keypoints, pose, times, s)
+        cost = float(np.mean(trial.cost[rows]))
+        if len(trial.reps) == 1 and cost < least:
+            best, best_scale, best_alignment, least = int(f), s, trial, cost
+    return best, best_scale, best_alignment
+
+
 def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
                params: GWRParams) -> tuple[np.ndarray, float]:
     """The person's pose at the trajectory's first step and their body scale from it.
@@ -251,7 +269,7 @@ def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
     person is then ahead of it on the way down and behind it on the way up, and their tempo reads
     5-10 % slow (the first step is no standing pose to scale their height against either). The
     origin taken is the frame, among those up to ``ORIGIN_SEARCH_S`` before the first rep, whose
-    alignment of that rep costs least (:func:`gwr.phase.align`), the standing pose when none does
+    alignment of that rep costs least (:func:`origin_search`), the standing pose when none does
     better than it.
     """
     if not starts_in_motion(reference.expected, reference.fps):
@@ -265,16 +283,11 @@ def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
     begin = max(lo, int(np.searchsorted(rec.times, rec.times[span.start_frame] - ORIGIN_SEARCH_S)))
     snippet = slice(max(lo, begin - STILL_FRAMES), span.end_frame + 1)
     rows = slice(span.start_frame - snippet.start, span.end_frame + 1 - snippet.start)
-    kp, t = rec.keypoints[snippet], rec.times[snippet]
-    best, best_scale, least = rec.standing, scale, float(np.mean(first.cost[span.start_frame:span.end_frame + 1]))
-    for f in np.flatnonzero(rec.usable[begin:span.start_frame + 1]) + begin:
-        pose = rec.keypoints[f]
-        s = body_scale(pose, reference.expected[0], params)
-        trial = align(reference, kp, pose, t, s)
-        cost = float(np.mean(trial.cost[rows]))
-        if len(trial.reps) == 1 and cost < least:
-            best, best_scale, least = pose, s, cost
-    return best, best_scale
+    candidates = np.flatnonzero(rec.usable[begin:span.start_frame + 1]) + begin - snippet.start
+    kp = rec.keypoints[snippet]
+    best, best_scale, _ = origin_search(reference, kp, rec.times[snippet], rows, candidates, scale,
+                                        float(np.mean(first.cost[span.start_frame:span.end_frame + 1])), params)
+    return (rec.standing, scale) if best is None else (kp[best], best_scale)
 
 
 AWAY_FROM_REP_S = 0.3
@@ -364,5 +377,5 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
 
 
 __all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
-           "flagged_joints", "frame_errors", "placed", "prepare", "rep_origin", "score_performance", "sized",
+           "flagged_joints", "frame_errors", "origin_search", "placed", "prepare", "rep_origin", "score_performance", "sized",
            "starts_in_motion", "unlike_standing"]
