@@ -15,6 +15,7 @@ from collections import deque
 import numpy as np
 
 STILL_FRAMES = 5  # frame-to-frame steps a person must stand still over (6 frames, 0.2 s at 30 fps)
+MIN_STILL_FRAMES = 3  # below 30 fps the window spans STILL_FRAMES / 30 s, in at least this many frames
 STILL_PX_PER_FRAME = 1.5  # mean joint speed below which they stand still, px per 1/30 s
 REFERENCE_FPS = 30.0
 
@@ -117,7 +118,19 @@ class StillnessGate:
             return False
         self._window.append(np.asarray(keypoints, dtype=np.float64))
         self._stamps.append(stamp)
-        return self.frames > 0 and len(self._window) > self.frames
+        if self.frames <= 0:
+            return False
+        if len(self._window) > self.frames:
+            return True
+        # a slower camera: fewer frames covering the same time, the window's latest ones
+        span_s = self.frames / REFERENCE_FPS
+        stamps = self._stamps
+        if len(stamps) < MIN_STILL_FRAMES or None in stamps or not stamps[-1] - stamps[0] >= span_s:
+            return False
+        while len(stamps) > MIN_STILL_FRAMES and stamps[-1] - stamps[1] >= span_s:
+            self._window.popleft()
+            stamps.popleft()
+        return True
 
 
 def update_many(gates: list[StillnessGate], keypoints: list[np.ndarray | None],
@@ -131,7 +144,7 @@ def update_many(gates: list[StillnessGate], keypoints: list[np.ndarray | None],
     out = [g.frames == 0 and k is not None for g, k in zip(gates, keypoints)]
     groups: dict[tuple[int, int], list[int]] = {}
     for i in full:
-        groups.setdefault((gates[i].frames, gates[i]._window[0].shape[-1]), []).append(i)
+        groups.setdefault((len(gates[i]._window), gates[i]._window[0].shape[-1]), []).append(i)
     for rows in groups.values():
         frames = np.array([list(gates[i]._window) for i in rows])
         stamped = [i for i in rows if None not in gates[i]._stamps]

@@ -328,6 +328,20 @@ def test_stillness_gate_waits_for_consecutive_still_usable_frames() -> None:
     assert StillnessGate(frames=0).update(walking[0]) is True
 
 
+@pytest.mark.parametrize(("fps", "needed"), [(30.0, 6), (15.0, 4), (10.0, 3), (3.0, 3), (None, 6)])
+def test_below_30_fps_the_stillness_gate_waits_as_long_not_as_many_frames(fps: float | None, needed: int) -> None:
+    """STILL_FRAMES steps are 1/6 s at 30 fps; a camera at 3 fps (a busy estimator) would need 2 s of
+    standing, more than a person stands before a squat. The gate waits 1/6 s in at least 3 frames,
+    its window the latest frames covering it; poses without stamps count frames as before."""
+    still = generate("01", "correct")[0]
+    gate = StillnessGate()
+    verdicts = [gate.update(still, None if fps is None else 100.0 + i / fps) for i in range(10)]
+    assert verdicts.index(True) == needed - 1 and all(verdicts[needed - 1:])
+    assert len(gate.window) == needed
+    if fps is not None:
+        assert gate.frame_s == pytest.approx(1.0 / fps)
+
+
 @pytest.mark.parametrize(("frames", "speed"), [(-1, 1.5), (2.5, 1.5), (True, 1.5), (5, 0.0), (5, float("nan"))])
 def test_bad_stillness_settings_are_refused_with_their_name(bus: InMemoryBus, model: SubnodeGWR,
                                                             frames: Any, speed: float) -> None:
