@@ -15,10 +15,10 @@ Per pose (:meth:`RobotState.observe`), in order:
 The per-joint red threshold (:func:`gwr.feedback.joint_thresholds`) follows the person's
 wobble, measured on their still frames outside reps (the selection window first, then every
 still stretch between reps, the last ``NOISE_FRAMES`` of them). Wobble measured over less than
-``NOISE_MIN_S`` of standing is no measure yet: an estimator's wobble drifts over seconds, and the
-0.2-0.6 s a selection window spans reads it a half to a third of what the next rest does, so a
-first rep judged on it alone was red for noise. Until then each joint's wobble counts as the
-``max_noise_px`` cap. Someone who stood where they stand now when a control came (an enrolment
+``NOISE_MIN_S`` of standing, or in fewer than ``NOISE_MIN_FRAMES`` frames, is no measure yet: an
+estimator's wobble drifts over seconds, and the 0.2-1 s of a selection window and a short stand
+read a real person's at a half to two thirds of what the next rest does, so a first rep judged on
+it alone was red for noise. Until then each joint's wobble counts as the ``max_noise_px`` cap. Someone who stood where they stand now when a control came (an enrolment
 followed by ``start``) keeps the wobble measured before it.
 """
 from __future__ import annotations
@@ -52,7 +52,8 @@ logger = logging.getLogger(__name__)
 
 ENROLL_BUFFER_FRAMES = 3000  # 100 s at 30 fps: the longest baseline an enrolment can record
 NOISE_FRAMES = 90  # still frames outside reps kept to measure the wobble
-NOISE_MIN_S = 1.0  # seconds of still frames below which the wobble is not yet measured
+NOISE_MIN_S = 2.0  # seconds of still frames below which the wobble is not yet measured
+NOISE_MIN_FRAMES = 20  # and frames: a slow camera's few frames of two seconds are no measure either
 STANDING_PLAUSIBLE_PX = 30.0  # a still pose farther than this from standing (scaled) is not standing
 LEAD_FRAMES = 40  # frames kept before a rep, where its trajectory's first step is looked for
 ORIGIN_CANDIDATES = 10  # poses of those tried as the origin (every k-th), once per tracker
@@ -111,7 +112,7 @@ class RobotState:
     _run: int = 0
     _noise_kept: int = 0  # still frames ever kept for the wobble (the absolute index of the next one)
     _noise_floors: dict = field(default_factory=dict)  # run -> (first frame, frames, its pooled floor)
-    _wobble_measured: bool = False  # NOISE_MIN_S of still frames are kept
+    _wobble_measured: bool = False  # NOISE_MIN_S in NOISE_MIN_FRAMES of still frames are kept
 
     @property
     def reps(self) -> int:
@@ -217,10 +218,15 @@ class RobotState:
             self._noise_floors = floors
             with np.errstate(invalid="ignore"):
                 noise = np.sqrt(np.nanmean(np.stack(pooled) ** 2, axis=0))
-        self._wobble_measured = sum(self.noise_dt) >= NOISE_MIN_S
+        self._wobble_measured = self._wobble_kept()
         if not self._wobble_measured:
             noise = np.full(25, params.max_noise_px)
         self.thresholds = joint_thresholds(params, noise)
+
+    def _wobble_kept(self) -> bool:
+        """Enough still frames kept to measure the wobble (every one kept counts, at any rate)."""
+        n = len(self.noise_dt)
+        return n >= NOISE_MIN_FRAMES and (n == self.noise_dt.maxlen or sum(self.noise_dt) >= NOISE_MIN_S)
 
     def tracked(self, update: PhaseUpdate, filtered: np.ndarray, still: bool, params: GWRParams) -> PhaseUpdate:
         """Take the tracker's verdict on one filtered pose; keep the pose for the wobble when still
@@ -230,7 +236,7 @@ class RobotState:
             self._run += 1
         elif update.measures_wobble and still:
             self._keep_noise(filtered, update.dt)
-            if not self._wobble_measured and sum(self.noise_dt) >= NOISE_MIN_S:
+            if not self._wobble_measured and self._wobble_kept():
                 self.update_thresholds(params)  # a measure at last: the overlay need not wait for a rep
         return update
 

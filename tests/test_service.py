@@ -167,8 +167,8 @@ def test_enrolment_makes_a_different_body_s_correct_reps_clean(r1: Robot, tmp_pa
                                                               bus: InMemoryBus, model_file: Path,
                                                               clock: Clock) -> None:
     r1.control(cmd="start", user="ana")
-    r1.send(np.concatenate([np.repeat(performance(OTHER, "correct", 1)[:1], 30, axis=0),
-                            performance(OTHER, "correct", 1)]))  # a second's standing: the wobble measured
+    r1.send(np.concatenate([np.repeat(performance(OTHER, "correct", 1)[:1], 60, axis=0),
+                            performance(OTHER, "correct", 1)]))  # two seconds' standing: the wobble measured
     assert red_frames(r1.feedback) > 50  # the expert's trajectory does not fit this body
     r1.control(cmd="stop")
 
@@ -622,8 +622,8 @@ def _spiked(frames: np.ndarray, joint: str, at: list[int], px: float = 30.0) -> 
     return out
 
 
-def _standing_still(seconds: float = 2.0) -> np.ndarray:
-    """The expert standing still: past a second of it, its wobble (none) sets the red thresholds."""
+def _standing_still(seconds: float = 3.0) -> np.ndarray:
+    """The expert standing still: past two seconds of it, its wobble (none) sets the red thresholds."""
     return np.repeat(generate("01", "correct")[:1], int(seconds * FPS), axis=0)
 
 
@@ -635,15 +635,15 @@ def _wobbling(seconds: float, sd_px: float, seed: int) -> np.ndarray:
 
 
 def test_a_wobble_measured_over_less_than_a_second_is_no_measure_yet(r1: Robot, service: FeedbackService) -> None:
-    """Thresholds from the selection window alone (0.2 s: under a second of standing) are the
-    most lenient, the wobble taken at its cap; past a second of standing they are measured."""
+    """Thresholds from the selection window alone (0.2 s: under two seconds of standing) are the
+    most lenient, the wobble taken at its cap; past two seconds of standing they are measured."""
     params = service.params
     cap = params.d_pose_px + params.noise_k * params.max_noise_px
     r1.control(cmd="start")
     r1.send(_wobbling(0.25, 0.3, seed=1))
     st = service.robots["r1"]
     assert st.tracker is not None and np.allclose(st.thresholds, cap)
-    r1.send(_wobbling(1.0, 0.3, seed=2))
+    r1.send(_wobbling(2.0, 0.3, seed=2))
     assert np.all(st.thresholds < cap - 3.0) and np.all(st.thresholds >= params.d_pose_px)
 
 
@@ -654,7 +654,7 @@ def test_the_wobble_measured_before_a_start_counts_when_the_person_stands_where_
     params = service.params
     cap = params.d_pose_px + params.noise_k * params.max_noise_px
     r1.control(cmd="enroll", user="ana")
-    r1.send(_wobbling(2.0, 0.3, seed=3))
+    r1.send(_wobbling(3.0, 0.3, seed=3))
     assert np.all(service.robots["r1"].thresholds < cap - 3.0)
     r1.control(cmd="start", user="")
     r1.send(_wobbling(0.25, 0.3, seed=4))
@@ -669,14 +669,14 @@ def test_the_wobble_measured_before_a_start_counts_when_the_person_stands_where_
 
 def test_a_one_frame_keypoint_spike_does_not_flicker_a_joint_red(r1: Robot) -> None:
     r1.control(cmd="start")
-    r1.send(_spiked(_standing_still(), "LWrist", [45]))
-    assert len(r1.feedback) == 60
+    r1.send(_spiked(_standing_still(), "LWrist", [75]))
+    assert len(r1.feedback) == 90
     assert not any(f["joint_red"][JOINTS.index("LWrist")] for f in r1.feedback)
 
 
 def test_a_lasting_error_turns_the_joint_red_one_frame_later(r1: Robot) -> None:
     r1.control(cmd="start")
-    r1.send(_spiked(_standing_still(), "LWrist", list(range(45, 60))))
+    r1.send(_spiked(_standing_still(), "LWrist", list(range(75, 90))))
     wrist = [f["joint_red"][JOINTS.index("LWrist")] for f in r1.feedback]
     first = wrist.index(True)
     assert all(wrist[first:]) and first == len(wrist) - 15 + 1
@@ -688,7 +688,7 @@ def test_without_debounce_each_frame_has_its_own_verdict(bus: InMemoryBus, model
     try:
         r3 = Robot(bus, "r3", clock)
         r3.control(cmd="start")
-        r3.send(_spiked(_standing_still(), "LWrist", [55]))
+        r3.send(_spiked(_standing_still(), "LWrist", [85]))
         assert sum(f["joint_red"][JOINTS.index("LWrist")] for f in r3.feedback) == 1
     finally:
         svc.close()
