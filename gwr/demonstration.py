@@ -348,7 +348,7 @@ def find_demo_reps(X: np.ndarray, *, fps: float = 30.0, stamps: np.ndarray | Non
     it. ValueError when nobody is in the recording; no rep is an empty list."""
     p = (params or DemonstrationParams()).check()
     g = gwr or GWRParams()
-    raw = check_performance(X, name)
+    raw = check_performance(X, name, g.min_confidence)
     rec = prepare(raw, stamps, fps, name, standing_like=None if trajectory is None else trajectory[0], params=g)
     if trajectory is None:
         frame, window, standing = find_standing(rec, p)

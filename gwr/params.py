@@ -9,6 +9,10 @@ FRAME_WIDTH = 480
 """Width in pixels of the frame poses are measured in: the paper's 480x320 camera frame."""
 FRAME_HEIGHT = 320
 """Its height in pixels; the feedback thresholds are in pixels of this frame."""
+MIN_CONFIDENCE = 0.3
+"""A joint the pose estimator reports below this confidence is not relied on: it is taken as missing
+for scoring (``GWRParams.min_confidence``) and does not count towards a person in view
+(:mod:`gwr.positioning`). OpenPose's flickering limbs and background parts come at 0.05-0.3."""
 
 
 @dataclass(frozen=True)
@@ -26,7 +30,8 @@ class GWRParams:
     ``max_noise_px`` of wobble counts); a frame is compared with the trajectory within
     ``timing_tolerance_steps`` of its tracked phase; the person's body height may differ from the
     followed trajectory's by ``max_scale_change`` (a fraction) before the difference is left to
-    the positioning check.
+    the positioning check. A joint reported below ``min_confidence`` is taken as missing
+    (:func:`gwr.poses.drop_unreliable`), as if the estimator had not found it.
     """
 
     alpha0: float = 0.5
@@ -53,6 +58,7 @@ class GWRParams:
     max_noise_px: float = 3.0
     timing_tolerance_steps: float = 1.0
     max_scale_change: float = 0.3
+    min_confidence: float = MIN_CONFIDENCE
 
     # name -> (low, high, low_open, high_open); checked at fit time.
     _RANGES = {
@@ -80,6 +86,7 @@ class GWRParams:
         "max_noise_px": (0.0, math.inf, False, True),
         "timing_tolerance_steps": (0.0, 10.0, False, False),
         "max_scale_change": (0.0, 1.0, False, True),
+        "min_confidence": (0.0, 1.0, False, True),
     }
 
     def validate(self) -> "GWRParams":

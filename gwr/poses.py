@@ -1,4 +1,4 @@
-"""Pose-sequence utilities: fill missing joints, resample in time."""
+"""Pose-sequence utilities: drop unreliable joints, fill missing ones, resample in time."""
 from __future__ import annotations
 
 import logging
@@ -9,6 +9,27 @@ import numpy as np
 from gwr.body25 import JOINTS, N_JOINTS
 
 logger = logging.getLogger(__name__)
+
+
+def drop_unreliable(keypoints: np.ndarray, min_confidence: float) -> np.ndarray:
+    """Joints reported below ``min_confidence`` set to missing (``0, 0, 0``); a new array.
+
+    A pose estimator's low-confidence joints are its guesses: OpenPose's flickering limbs and the
+    background parts it hangs on a body come at 0.05-0.3, often tens of pixels off. Used as seen,
+    a few of them in some frames drag the standing pose, the phase and the wobble floor, and turn
+    a person's correct joints red; taken as missing they are filled or ignored as any missing joint.
+
+    Parameters
+    ----------
+    keypoints : ndarray of shape (..., 25, 3)
+    min_confidence : float, a joint with ``0 < c < min_confidence`` is dropped
+    """
+    out = np.array(keypoints, dtype=np.float64)
+    c = out[..., 2]
+    low = (c > 0) & (c < min_confidence)
+    if np.count_nonzero(low):
+        out[low] = 0.0
+    return out
 
 
 def fill_missing(keypoints: np.ndarray, *, times: Sequence[float] | None = None) -> np.ndarray:

@@ -50,8 +50,8 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import INDEX, JOINTS
+from gwr.params import MIN_CONFIDENCE
 
-MIN_CONFIDENCE = 0.3
 CENTRE_TOLERANCE = 0.1  # fraction of the width: only to say where a cut-off body is
 CENTRE_TOLERANCE_M = 0.075
 ROTATION_TOLERANCE_DEG = 8.0

@@ -28,6 +28,7 @@ from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, Robo
 from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.phase_kernels import prepare_many
+from gwr.poses import drop_unreliable
 from gwr.positioning import usable
 from gwr.rows import round_to, stack_rows
 from gwr.scoring import candidate_phases, unlike_standing
@@ -140,6 +141,7 @@ class PoseRounds:
             kp = kp.copy()
             kp[:, 0] *= self.params.width / pose.width
             kp[:, 1] *= self.params.height / pose.height
+        kp = drop_unreliable(kp, self.params.min_confidence)  # the estimator's guesses: missing
         is_usable = usable(kp)
         if is_usable:
             st.last_seen, st.lost = arrival, False

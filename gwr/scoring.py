@@ -36,6 +36,7 @@ from gwr.feedback import (
 from gwr.filters import frame_times, noise_floor, pooled_noise_floor, smooth_sequence
 from gwr.params import GWRParams
 from gwr.phase import Alignment, PhaseReference, align, interpolate
+from gwr.poses import drop_unreliable
 from gwr.positioning import usable_mask
 from gwr.stillness import STILL_FRAMES, still_mask, still_windows, window_speeds
 from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
@@ -148,8 +149,9 @@ class SequenceScore:
         return any(r.too_fast for r in self.reps)
 
 
-def check_performance(X: Any, name: str = "attempt") -> np.ndarray:
-    """A recording as (n_frames, 25, 3) float, or ValueError naming what is wrong."""
+def check_performance(X: Any, name: str = "attempt", min_confidence: float = 0.0) -> np.ndarray:
+    """A recording as (n_frames, 25, 3) float, or ValueError naming what is wrong; joints reported
+    below ``min_confidence`` taken as missing (:func:`gwr.poses.drop_unreliable`)."""
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 3 or X.shape[1:] not in ((25, 2), (25, 3)):
         raise ValueError(f"{name} must have shape (n_frames, 25, 2 or 3), got {X.shape}")
@@ -157,7 +159,7 @@ def check_performance(X: Any, name: str = "attempt") -> np.ndarray:
         raise ValueError(f"{name} contains NaN or infinite values")
     if X.shape[-1] == 2:
         X = np.concatenate((X, np.ones(X.shape[:2] + (1,))), axis=-1)
-    return X
+    return drop_unreliable(X, min_confidence) if min_confidence > 0 else X
 
 
 @dataclass
@@ -183,7 +185,7 @@ def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: s
     trajectory's first step, of the earliest still window that looks like it about as much as the
     best one does, since a recording that starts mid-rep is first still at the bottom of the squat.
     """
-    X = check_performance(X, name)
+    X = check_performance(X, name, (params or GWRParams()).min_confidence)
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"{name}: frame rate {fps!r} must be a number > 0")
     t = frame_times(stamps, len(X), fps)
@@ -349,7 +351,7 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
     # user's own subnodes when a user is named (at the size and place of their baseline)
     own = user is not None and user in model.subnodes_.get(exercise, {})
     first = (model.user_poses(user, exercise) if own else model.reference_poses(exercise))[0]
-    X, size = sized(check_performance(X, "attempt"), first, params)
+    X, size = sized(check_performance(X, "attempt", params.min_confidence), first, params)
     rec = placed(prepare(X, stamps, fps, standing_like=first, params=params), first, params)
     chosen = model.select(rec.window, exercise, user)
     expected = chosen.expected

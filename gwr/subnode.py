@@ -17,7 +17,7 @@ from gwr.filters import smooth_sequence
 from gwr.network import NO_EDGE, GrowingNetwork, as_poses
 from gwr.params import GWRParams
 from gwr.phase import Alignment, PhaseReference, align
-from gwr.poses import fill_missing
+from gwr.poses import drop_unreliable, fill_missing
 from gwr.scoring import (
     Prepared,
     SequenceScore,
@@ -241,14 +241,14 @@ class SubnodeGWR(GrowingNetwork):
         self._derive()
         logger.info("room made for %d more nodes: max_nodes %d -> %d", free, cap, need)
 
-    @staticmethod
-    def _prepared(X: Any, fps: float) -> np.ndarray:
-        """The expert's recording as training poses: gaps filled, the estimator's wobble smoothed
-        out (zero phase, :func:`gwr.filters.smooth_sequence`), so the trajectory holds the movement
-        and not the noise of one recording."""
+    def _prepared(self, X: Any, fps: float) -> np.ndarray:
+        """The expert's recording as training poses: unreliable joints dropped and gaps filled, the
+        estimator's wobble smoothed out (zero phase, :func:`gwr.filters.smooth_sequence`), so the
+        trajectory holds the movement and not the noise of one recording."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim == 3 and X.shape[-1] == 3:
-            return smooth_sequence(fill_missing(X), fps=fps)[..., :2]
+            floor = self._resolved_params().min_confidence
+            return smooth_sequence(fill_missing(drop_unreliable(X, floor)), fps=fps)[..., :2]
         return X
 
     def _store_exercise(self, exercise: str, fps: float) -> None:
@@ -357,7 +357,7 @@ class SubnodeGWR(GrowingNetwork):
         # tracked at the trajectory's size (a recording of another camera or resolution); the
         # subnodes are the person's own poses, at their own size
         parent = self.reference_poses(exercise)
-        X_baseline, size = sized(check_performance(X_baseline, "baseline"), parent[0], self.params_, "baseline")
+        X_baseline, size = sized(check_performance(X_baseline, "baseline", self.params_.min_confidence), parent[0], self.params_, "baseline")
         rec = prepare(X_baseline, stamps, fps, "baseline", standing_like=parent[0], params=self.params_)
         ref = PhaseReference(parent, fps=self.exercise_fps(exercise))
         rec, alignment = self._own_standing(rec, ref)

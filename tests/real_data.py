@@ -226,3 +226,23 @@ def faster(keypoints: np.ndarray, factor: float) -> np.ndarray:
     out = (1.0 - w) * kp[lo] + w * kp[hi]
     out[(kp[lo, :, 2] <= 0) | ((w[..., 0] > 0) & (kp[hi, :, 2] <= 0))] = 0.0
     return out
+
+
+# ------------------------------------------------------------------ DERIVED spurious joints
+SPURIOUS_PX = 40.0  # how far a spurious joint lands from the person's own, at most, in x and in y
+SPURIOUS_CONFIDENCE = (0.05, 0.25)  # OpenPose's flickering limbs and background parts
+
+
+def spurious_joints(keypoints: np.ndarray, share: float, n_joints: int, seed: int = 0) -> np.ndarray:
+    """A DERIVED recording as OpenPose gives it of a busier scene: in ``share`` of the frames,
+    ``n_joints`` joints (drawn per frame) displaced uniformly up to ``SPURIOUS_PX`` in x and y, at a
+    low confidence drawn from ``SPURIOUS_CONFIDENCE`` (a flickering limb, a background part hung on
+    the body). The clips' own estimator output has none: this stands in for it, and says so."""
+    rng = np.random.default_rng(seed)
+    kp = np.array(keypoints, dtype=np.float64)
+    frames = rng.choice(len(kp), int(round(share * len(kp))), replace=False)
+    for f in frames:
+        joints = rng.choice(kp.shape[1], n_joints, replace=False)
+        kp[f, joints, :2] += rng.uniform(-SPURIOUS_PX, SPURIOUS_PX, (n_joints, 2))
+        kp[f, joints, 2] = rng.uniform(*SPURIOUS_CONFIDENCE, n_joints)
+    return kp
