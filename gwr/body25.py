@@ -8,6 +8,10 @@ JOINTS: tuple[str, ...] = (
 )
 N_JOINTS = len(JOINTS)
 INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINTS)}
+# Each joint's mirror-image counterpart (left for right): seen in a mirror, a person's right wrist
+# is where a left wrist would be.
+MIRROR: tuple[int, ...] = tuple(INDEX[{"R": "L", "L": "R"}[n[0]] + n[1:]] if n[0] in "RL" else i
+                                for i, n in enumerate(JOINTS))
 
 # Pairs of joint indices drawn as bones (OpenPose's BODY_25 limb list).
 BONES: tuple[tuple[int, int], ...] = (

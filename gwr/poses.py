@@ -1,4 +1,4 @@
-"""Pose-sequence utilities: drop unreliable joints, fill missing ones, resample in time."""
+"""Pose-sequence utilities: drop unreliable joints, fill missing ones, resample in time, mirror."""
 from __future__ import annotations
 
 import logging
@@ -6,7 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gwr.body25 import JOINTS, N_JOINTS
+from gwr.body25 import JOINTS, MIRROR, N_JOINTS
+from gwr.positioning import body_axis_x
 
 logger = logging.getLogger(__name__)
 
@@ -77,3 +78,24 @@ def resample(poses: np.ndarray, n_steps: int) -> np.ndarray:
     hi = np.minimum(lo + 1, n - 1)
     w = (src - lo)[:, None, None]
     return (1.0 - w) * poses[lo] + w * poses[hi]
+
+
+def mirror_image(poses: np.ndarray) -> np.ndarray:
+    """A sequence of poses (n, 25, 2|3) as seen in a mirror standing where the first one stands.
+
+    Left and right joints swap labels and x is reflected about the first pose's vertical body axis
+    (:func:`gwr.positioning.body_axis_x`), so the mirror image stands in the same place. A symmetric
+    exercise done by a person turned the other way, or filmed by a phone's front camera, follows the
+    mirror image of the expert's trajectory as it would the trajectory. A missing joint stays missing.
+    """
+    arr = np.asarray(poses, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[1] != N_JOINTS or arr.shape[2] not in (2, 3):
+        raise ValueError(f"poses have shape {arr.shape}, expected (n, {N_JOINTS}, 2 or 3)")
+    first = arr[0] if arr.shape[2] == 3 else np.concatenate((arr[0], np.ones((N_JOINTS, 1))), axis=1)
+    about = body_axis_x(first)
+    out = arr[:, MIRROR].copy()
+    if about is None:  # nobody in the first pose: nothing to reflect about
+        return out
+    seen = out[..., 2] > 0 if arr.shape[2] == 3 else np.ones(out.shape[:2], bool)
+    out[..., 0] = np.where(seen, 2.0 * about - out[..., 0], out[..., 0])
+    return out

@@ -10,7 +10,8 @@ a trajectory cut a little into the way down does not start where the person stan
 frame compared with the trajectory at its own phase, within ``timing_tolerance_steps``, after
 scaling the person's body height to the trajectory's (:func:`frame_errors`). Reps are judged one
 by one (:mod:`gwr.verdict`); frames before the first rep and after the last are compared but
-never count as errors.
+never count as errors. The attempt is followed along the mirror image of the trajectory too (a
+person turned the other way, a mirrored video), and judged by it when it fits clearly better.
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ from gwr.stillness import STILL_FRAMES, still_mask, still_windows, window_speeds
 from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
 
 if TYPE_CHECKING:
-    from gwr.subnode import SubnodeGWR
+    from gwr.subnode import Selection, SubnodeGWR
 
 logger = logging.getLogger(__name__)
 Scorer = Callable[..., np.ndarray]
@@ -128,6 +129,7 @@ class SequenceScore:
     thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))
     standing_frame: int = 0
     flag_fraction: float = FLAG_FRACTION
+    mirrored: bool = False  # the trajectory's mirror image was followed (a person turned the other way)
     joints: dict[str, JointSummary] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -342,10 +344,29 @@ def sized(X: np.ndarray, standing_like: np.ndarray, params: GWRParams, name: str
     return rescale(X, factor), factor
 
 
+MIRROR_SHARE = 0.6
+MIRROR_GAIN_PX = 1.0
+"""The mirror image of the trajectory is followed when the attempt's mean ``d_pose`` along it (frames
+in either's reps) is below ``MIRROR_SHARE`` of its mean along the trajectory and at least
+``MIRROR_GAIN_PX`` (a fifth of ``d_t,pose``) less. Measured on the real clips, a mirrored rep
+fits the mirror image at 0.01-0.51 of the trajectory's error and 1.2-49 px nearer; on the in-memory
+evaluation (2,401 attempts, the avatars symmetric and facing the camera) none is both (the lowest
+share 0.60, the largest gain 0.93 px among those below 0.75)."""
+
+
 def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: str | None = None, *,
                       stamps: np.ndarray | None = None, fps: float = 30.0,
-                      flag_fraction: float = FLAG_FRACTION) -> SequenceScore:
-    """Score a recorded attempt (n_frames, 25, 3) rep by rep (module docstring)."""
+                      flag_fraction: float = FLAG_FRACTION, mirror: bool = True) -> SequenceScore:
+    """Score a recorded attempt (n_frames, 25, 3) rep by rep (module docstring).
+
+    With ``mirror`` the attempt is also followed along the mirror image of the trajectories
+    (:meth:`SubnodeGWR.select` with ``mirrored``: a person turned the other way from the expert, a
+    mirrored video), and that verdict is kept when it fits clearly better (``MIRROR_SHARE``,
+    ``MIRROR_GAIN_PX``). The standing pose cannot tell the two apart when the person faces the
+    camera (a symmetric pose is its own mirror image: UI-PRMD subject 1's mirrored rep 2 is 0.3 px
+    nearer its mirror on the first frame, the avatars up to 0.7 px nearer the mirror of theirs);
+    the reps can.
+    """
     params = model.params_
     # sized, standing and placed against the trajectory the attempt most likely follows: the
     # user's own subnodes when a user is named (at the size and place of their baseline)
@@ -353,7 +374,26 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
     first = (model.user_poses(user, exercise) if own else model.reference_poses(exercise))[0]
     X, size = sized(check_performance(X, "attempt", params.min_confidence), first, params)
     rec = placed(prepare(X, stamps, fps, standing_like=first, params=params), first, params)
-    chosen = model.select(rec.window, exercise, user)
+    score = _follow(model, rec, model.select(rec.window, exercise, user), exercise, size, flag_fraction)
+    if not mirror:
+        return score
+    other = _follow(model, rec, model.select(rec.window, exercise, user, mirrored=True), exercise, size, flag_fraction)
+    frames = score.in_rep | other.in_rep
+    if not frames.any():
+        frames = rec.usable
+    ours, theirs = (float(np.nanmean(s.errors[frames])) if np.isfinite(s.errors[frames]).any() else np.inf
+                    for s in (score, other))
+    if theirs < MIRROR_SHARE * ours and theirs < ours - MIRROR_GAIN_PX:
+        logger.info("attempt: followed the trajectory's mirror image (mean d_pose %.1f px against %.1f px)",
+                    theirs, ours)
+        return other
+    return score
+
+
+def _follow(model: SubnodeGWR, rec: Prepared, chosen: Selection, exercise: str, size: float,
+            flag_fraction: float) -> SequenceScore:
+    """The verdict on a prepared attempt following the ``chosen`` trajectory (module docstring)."""
+    params = model.params_
     expected = chosen.expected
     rec = placed(rec, expected[0], params)
     ref = PhaseReference(expected, fps=model.exercise_fps(exercise))
@@ -375,9 +415,10 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
     return SequenceScore(errors=errors, red=red, phase=alignment.phase, expected=interpolate(expected, alignment.phase),
                          in_rep=alignment.in_rep, reps=reps, selected_user=chosen.user,
                          first_frame_d_pose_px=chosen.d_pose_px, scale=size * scale, thresholds=thresholds,
-                         standing_frame=rec.standing_frame, flag_fraction=flag_fraction)
+                         standing_frame=rec.standing_frame, flag_fraction=flag_fraction, mirrored=chosen.mirrored)
 
 
-__all__ = ["JointSummary", "Prepared", "RepScore", "SequenceScore", "candidate_phases", "check_performance",
-           "flagged_joints", "frame_errors", "origin_search", "placed", "prepare", "rep_origin", "score_performance", "sized",
+__all__ = ["MIRROR_GAIN_PX", "MIRROR_SHARE", "JointSummary", "Prepared", "RepScore", "SequenceScore",
+           "candidate_phases", "check_performance", "flagged_joints", "frame_errors", "origin_search", "placed",
+           "prepare", "rep_origin", "score_performance", "sized",
            "starts_in_motion", "unlike_standing"]

@@ -17,7 +17,7 @@ from gwr.filters import smooth_sequence
 from gwr.network import NO_EDGE, GrowingNetwork, as_poses
 from gwr.params import GWRParams
 from gwr.phase import Alignment, PhaseReference, align
-from gwr.poses import drop_unreliable, fill_missing
+from gwr.poses import drop_unreliable, fill_missing, mirror_image
 from gwr.scoring import (
     Prepared,
     SequenceScore,
@@ -86,6 +86,7 @@ class Selection:
     expected: np.ndarray  # (n_steps, 25, 2) pixels
     max_joint_px: float = 0.0  # largest joint error of that choice on the first frame
     worst_joint: str | None = None  # the joint with that error
+    mirrored: bool = False  # ``expected`` is the mirror image of that choice's trajectory
 
 
 def learning_needed(chosen: Selection, params: GWRParams, trigger: str,
@@ -302,13 +303,17 @@ class SubnodeGWR(GrowingNetwork):
             out.append((user, self.to_poses(subs.weights)))
         return out
 
-    def select(self, poses: Any, exercise: str = "squat", user: str | None = None) -> Selection:
+    def select(self, poses: Any, exercise: str = "squat", user: str | None = None, *,
+               mirrored: bool = False) -> Selection:
         """Algorithm 2 lines 1-2: choose parent or subnodes from the person's standing frame(s).
 
         ``poses`` is (k, 25, 2|3) in pixels, still standing frames (the first counts for
         ``"first_frame"``, up to ``selection_window`` for ``"window"``), compared with each
         candidate's first step after scaling the body to that candidate's height
         (:func:`gwr.feedback.body_scale`): how far away a person stands says nothing of their shape.
+        With ``mirrored`` the candidates are the mirror images of their trajectories
+        (:func:`gwr.poses.mirror_image`: what a person turned the other way, or a mirrored video,
+        follows), chosen among by the same ``d_pose``.
         """
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim == 2:
@@ -320,6 +325,8 @@ class SubnodeGWR(GrowingNetwork):
             mine = [c for c in cands if c[0] == user]
             if mine:
                 cands = mine
+        if mirrored:
+            cands = [(u, mirror_image(c)) for u, c in cands]
         window = 1 if self.selection != "window" else max(1, min(self.selection_window, len(poses)))
         obs = poses[:window]
         firsts = np.stack([c[1][0] for c in cands])  # (n_cands, 25, 2)
@@ -335,7 +342,7 @@ class SubnodeGWR(GrowingNetwork):
         worst = int(np.nanargmax(first)) if seen.any() else None
         return Selection(user=cands[best][0], d_pose_px=float(d[best]), expected=cands[best][1],
                          max_joint_px=float(first[worst]) if worst is not None else np.inf,
-                         worst_joint=JOINTS[worst] if worst is not None else None)
+                         worst_joint=JOINTS[worst] if worst is not None else None, mirrored=mirrored)
 
     # -------------------------------------------------------- continual learning
     def learn_user(self, user: str, X_baseline: Any, exercise: str = "squat", *, stamps: Any = None,
@@ -417,10 +424,12 @@ class SubnodeGWR(GrowingNetwork):
 
     # ------------------------------------------------------------------ scoring
     def score(self, X_attempt: Any, exercise: str = "squat", user: str | None = None, *,
-              stamps: Any = None, fps: float = DEFAULT_FPS, flag_fraction: float = 0.1) -> SequenceScore:
+              stamps: Any = None, fps: float = DEFAULT_FPS, flag_fraction: float = 0.1,
+              mirror: bool = True) -> SequenceScore:
         """Score an attempt (n_frames, 25, 3) rep by rep against the trajectory chosen on its
-        standing pose, each frame at its own phase (:func:`gwr.scoring.score_performance`)."""
+        standing pose, or its mirror image (``mirror``), each frame at its own phase
+        (:func:`gwr.scoring.score_performance`)."""
         self._check_fitted()
         return score_performance(self, X_attempt, exercise, user, stamps=stamps, fps=fps,
-                                 flag_fraction=flag_fraction)
+                                 flag_fraction=flag_fraction, mirror=mirror)
 

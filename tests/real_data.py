@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from adapters.openpose import read_sequence, write_sequence
-from gwr.body25 import JOINTS
+from gwr.body25 import JOINTS, MIRROR
 
 ROOT = Path(__file__).parent / "data" / "real"
 MID_HIP = JOINTS.index("MidHip")
@@ -245,4 +245,44 @@ def spurious_joints(keypoints: np.ndarray, share: float, n_joints: int, seed: in
         joints = rng.choice(kp.shape[1], n_joints, replace=False)
         kp[f, joints, :2] += rng.uniform(-SPURIOUS_PX, SPURIOUS_PX, (n_joints, 2))
         kp[f, joints, 2] = rng.uniform(*SPURIOUS_CONFIDENCE, n_joints)
+    return kp
+
+
+# ------------------------------------------------------------------ DERIVED side lean and mirror
+def side_lean(keypoints: np.ndarray, bottom_deg: float, *, standing: np.ndarray | None = None) -> np.ndarray:
+    """A DERIVED lean to one side: the upper body (as :func:`forward_lean` moves it) rolled rigidly
+    in the image plane about the mid hip by ``bottom_deg`` times the squat's depth, positive towards
+    image x (the person's own left in a frontal view). No clip shows one; this stands in for it."""
+    kp = np.array(keypoints, dtype=np.float64)
+    standing = np.median(kp[:10], axis=0) if standing is None else np.asarray(standing, dtype=np.float64)
+    theta = math.radians(bottom_deg) * squat_depth(kp, standing)[:, None]  # (n, 1)
+    hip = kp[:, MID_HIP:MID_HIP + 1, :2]
+    dx, dy = kp[:, UPPER_BODY, 0] - hip[..., 0], kp[:, UPPER_BODY, 1] - hip[..., 1]
+    seen = (kp[:, UPPER_BODY, 2] > 0) & (kp[:, MID_HIP:MID_HIP + 1, 2] > 0)
+    # image y grows down: a positive roll takes a point above the hip towards +x
+    x = hip[..., 0] + dx * np.cos(theta) - dy * np.sin(theta)
+    y = hip[..., 1] + dx * np.sin(theta) + dy * np.cos(theta)
+    kp[:, UPPER_BODY, 0] = np.where(seen, x, kp[:, UPPER_BODY, 0])
+    kp[:, UPPER_BODY, 1] = np.where(seen, y, kp[:, UPPER_BODY, 1])
+    return kp
+
+
+def mirrored_video(keypoints: np.ndarray, width: float = 480.0) -> np.ndarray:
+    """A DERIVED mirrored recording (a phone's front camera): x -> ``width`` - x, and left and right
+    joints swap labels, as an estimator names the joints of the person it sees in the mirror image."""
+    out = np.asarray(keypoints, dtype=np.float64)[:, MIRROR].copy()
+    seen = out[..., 2] > 0
+    out[..., 0] = np.where(seen, width - out[..., 0], 0.0)
+    return out
+
+
+def arm_lower(keypoints: np.ndarray, px: float, side: str = "L", *, standing: np.ndarray | None = None) -> np.ndarray:
+    """A DERIVED one-sided error: the ``side`` ("L" or "R") wrist ``px`` lower at the bottom of the
+    squat and its elbow half that (times the squat's depth), the rest the recording's own."""
+    kp = np.array(keypoints, dtype=np.float64)
+    standing = np.median(kp[:10], axis=0) if standing is None else np.asarray(standing, dtype=np.float64)
+    depth = squat_depth(kp, standing)
+    for name, share in ((f"{side}Wrist", 1.0), (f"{side}Elbow", 0.5)):
+        j = JOINTS.index(name)
+        kp[:, j, 1] += np.where(kp[:, j, 2] > 0, share * px * depth, 0.0)
     return kp

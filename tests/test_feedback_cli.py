@@ -59,7 +59,8 @@ def test_arms_not_raised_flags_elbows_and_wrists_and_never_the_feet(folders, tmp
 def test_the_json_has_the_issues_schema(folders, tmp_path: Path) -> None:
     result = feedback(tmp_path, "--reference", folders["reference"], "--attempt", folders["missing"],
                       "--width", "480", "--height", "320")
-    assert set(result) == {"frames", "joints", "flagged", "reps", "continual_learning", "scale"}
+    assert set(result) == {"frames", "joints", "flagged", "reps", "continual_learning", "scale", "mirrored"}
+    assert result["mirrored"] is False
     assert [f["index"] for f in result["frames"]] == list(range(100))
     for frame in result["frames"]:
         assert set(frame) == {"index", "phase", "in_rep", "joint_error_px", "joint_red"}

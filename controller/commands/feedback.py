@@ -108,7 +108,7 @@ def to_json(score: SequenceScore, learning: dict[str, Any]) -> dict[str, Any]:
                      "dominant_issue": r.summary.get("dominant_issue")} for r in score.reps],
            "continual_learning": {k: (round(float(v), 3) if k == "first_frame_d_pose_px" else v)
                                   for k, v in learning.items()},
-           "scale": round(score.scale, 4)}
+           "scale": round(score.scale, 4), "mirrored": score.mirrored}
     if not score.reps:
         out["reps_note"] = NO_REP_NOTE
     return out
@@ -128,6 +128,8 @@ def table(score: SequenceScore, learning: dict[str, Any]) -> str:
         lines.append(f"rep {r.index}: frames {r.start_frame}-{r.end_frame}, tempo {r.tempo:.2f} ({speed}), "
                      f"flagged: {', '.join(r.flagged) or 'none'}")
     lines.append(f"flagged: {', '.join(score.flagged) or 'none'}")
+    if score.mirrored:
+        lines.append("followed the trajectory's mirror image (the person is turned the other way, or the video mirrored)")
     cl = learning
     made = "subnodes created" if cl.get("subnodes_created") else "no baseline given"
     lines.append(f"continual learning: {made}; Algorithm 2's rule {'fired' if cl['triggered'] else 'did not fire'} "
