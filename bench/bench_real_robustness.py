@@ -1,0 +1,82 @@
+"""Real clips under what unseen recordings bring: spurious low-confidence joints, a mirrored video.
+
+For the CDC home, gym and UI-PRMD s01 clips a model is trained on rep 1 (as ``coach feedback``
+does) and scores rep 1 with its 10 standing frames before it:
+
+- with spurious joints (DERIVED, ``tests.real_data.spurious_joints``): 10/20/30 % of the frames
+  carrying 1/2/3 joints displaced up to 40 px at confidence 0.05-0.25, three draws per level; the
+  most joints flagged per level, with the joints used as seen (``min_confidence`` 0) and dropped
+  below the default floor. Wanted: at most 1 at every level;
+- mirrored (DERIVED, ``tests.real_data.mirrored_video``), with and without the trajectory's mirror
+  image; reps found and joints flagged. Wanted: 1 rep, at most 1 joint.
+
+JSON in ``bench/results/real_robustness.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controller.commands.train import train_model  # noqa: E402
+from gwr.params import GWRParams  # noqa: E402
+from tests.real_data import load, mirrored_video, spurious_joints  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "real_robustness.json"
+CLIPS = ("cdc_half_squat_home", "fitnessscape_back_squat_gym", "uiprmd_deep_squat_s01")
+LEAD_IN = 10
+LEVELS = list(itertools.product((0.1, 0.2, 0.3), (1, 2, 3)))
+DRAWS = 3
+
+
+def measure(name: str) -> dict[str, Any]:
+    clip = load(name)
+    attempt = clip.rep_keypoints(1, lead_in=LEAD_IN)
+    stamps = np.arange(len(attempt)) / clip.fps
+    row: dict[str, Any] = {"clip": name}
+    for label, floor in (("as_seen", 0.0), ("dropped", GWRParams().min_confidence)):
+        model = train_model(clip.rep_keypoints(1), GWRParams(min_confidence=floor), fps=clip.fps)
+        row[label] = {f"{int(share * 100)}%x{n}": max(
+            len(model.score(spurious_joints(attempt, share, n, seed=s), stamps=stamps).flagged) for s in range(DRAWS))
+            for share, n in LEVELS}
+    model = train_model(clip.rep_keypoints(1), GWRParams(), fps=clip.fps)
+    for label, mirror in (("mirrored_video_without", False), ("mirrored_video_with", True)):
+        score = model.score(mirrored_video(attempt), stamps=stamps, mirror=mirror)
+        row[label] = {"reps": len(score.reps), "flagged": len(score.flagged), "mirrored": score.mirrored}
+    row["ok"] = bool(max(row["dropped"].values()) <= 1 and row["mirrored_video_with"]["reps"] == 1
+                     and row["mirrored_video_with"]["flagged"] <= 1)
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    logging.disable(logging.WARNING)
+    rows = [measure(name) for name in CLIPS]
+    result = {"rows": rows, "ok": sum(r["ok"] for r in rows), "of": len(rows),
+              "when": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    os.replace(tmp, args.out)
+    for r in rows:
+        print(f"{r['clip']:<30} spurious joints, most flagged: as seen {max(r['as_seen'].values())}, "
+              f"dropped {max(r['dropped'].values())}; mirrored video: without {r['mirrored_video_without']}, "
+              f"with {r['mirrored_video_with']}  {'ok' if r['ok'] else 'FAIL'}")
+    print(f"{result['ok']} of {result['of']} ok; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
