@@ -156,26 +156,43 @@ def smooth_sequence(keypoints: np.ndarray, stamps: np.ndarray | None = None, *, 
     The two passes run as one pair of :class:`OneEuroFilter` would, frame by frame (the same
     numbers), with what does not depend on the filtered positions — time steps, the speed's
     smoothing factors, the joints seen and back — worked out for the whole recording first."""
+    return smooth_sequences([keypoints], [stamps], fps=fps, params=params)[0]
+
+
+def smooth_sequences(keypoints: list[np.ndarray], stamps: list[np.ndarray | None], *, fps: float = 30.0,
+                     params: FilterParams | None = None) -> list[np.ndarray]:
+    """:func:`smooth_sequence` of each recording (n_i, 25, 3) stamped ``stamps[i]``, the passes of
+    all of them run together, a frame of each a step (the live service's reps that end in one
+    round). Element by element, so each gets the numbers it gets alone; a shorter recording's
+    passes are padded after their last frame, which no filter looks back from."""
     p = (params or FilterParams()).check()
-    kp = np.asarray(keypoints, dtype=np.float64)
-    out = kp.copy()
-    n = len(kp)
-    if n < 2:  # a frame alone is taken as it is
+    seqs = [np.asarray(kp, dtype=np.float64) for kp in keypoints]
+    out = [kp.copy() for kp in seqs]
+    rows = [i for i, kp in enumerate(seqs) if len(kp) >= 2]  # a frame alone is taken as it is
+    if not rows:
         return out
-    t = frame_times(stamps, n, fps)
-    pair = np.stack((kp, kp[::-1]), axis=1)  # (n, 2, 25, 3): frame i forwards, frame n - 1 - i backwards
+    n, m = max(len(seqs[i]) for i in rows), len(rows)
+    pair = np.empty((n, m, 2, N_JOINTS, 3))  # frame i of each: forwards, and n_j - 1 - i backwards
+    step = np.full((n - 1, m, 2), 1.0 / fps)
+    for j, i in enumerate(rows):
+        kp, k = seqs[i], len(seqs[i])
+        t = frame_times(stamps[i], k, fps)
+        pair[:k, j, 0], pair[:k, j, 1], pair[k:, j] = kp, kp[::-1], kp[-1]
+        step[:k - 1, j] = np.diff(np.stack((t, -t[::-1]), axis=1), axis=0)
     # OneEuroFilter._tick of both passes: the stamps' advance when it is in (0, 1] s, else a frame
-    step = np.diff(np.stack((t, -t[::-1]), axis=1), axis=0)  # (n - 1, 2)
-    dt = np.where((step > 0.0) & (step <= 1.0), step, 1.0 / fps)[:, :, None, None]
+    dt = np.where((step > 0.0) & (step <= 1.0), step, 1.0 / fps).reshape(n - 1, 2 * m, 1, 1)
     a_d = _alpha(p.d_cutoff_hz, dt)
+    pair = pair.reshape(n, 2 * m, N_JOINTS, 3)
     present = pair[..., 2] > 0
     fresh = present[1:] & ~present[:-1]
-    xs = np.empty((n, 2, N_JOINTS, 2))
-    x, dx = pair[0, :, :, :2].copy(), np.zeros((2, N_JOINTS, 2))
+    xs = np.empty((n, 2 * m, N_JOINTS, 2))
+    x, dx = pair[0, :, :, :2].copy(), np.zeros((2 * m, N_JOINTS, 2))
     xs[0] = x
     for i in range(1, n):
         x, dx, xs[i] = _step(x, dx, pair[i, :, :, :2], present[i], fresh[i - 1], dt[i - 1], a_d[i - 1], p)
-    out[..., :2] = 0.5 * (xs[:, 0] + xs[::-1, 1])
+    for j, i in enumerate(rows):
+        k = len(seqs[i])
+        out[i][..., :2] = 0.5 * (xs[:k, 2 * j] + xs[k - 1::-1, 2 * j + 1])
     return out
 
 

@@ -17,12 +17,9 @@ from gwr.phase import PhaseUpdate
 _NUMBER_TYPES = {int, float}
 
 
-def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
-    """A plainly valid pose and its keypoints (25, 3) checked in a few vectorised steps, else None.
-
-    Accepts a subset of what :meth:`Pose.from_dict` accepts (JSON ints and floats only, no
-    integral floats for the integers); anything else goes to it, for its verdict and message.
-    """
+def _plain_head(data: Any) -> tuple[int, float, int, int, list] | None:
+    """``seq``, ``stamp``, ``width``, ``height`` of a pose whose fields are plainly valid, and its
+    keypoints when they are a list of 25 (not yet checked further); None otherwise."""
     if type(data) is not dict:
         return None
     try:
@@ -33,8 +30,22 @@ def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
     if not (type(seq) is int and type(width) is int and type(height) is int
             and type(stamp) in _NUMBER_TYPES and finite_number(stamp)
             and 0 < width <= MAX_DIMENSION and 0 < height <= MAX_DIMENSION
-            and type(kps) is list and len(kps) == N_JOINTS and set(map(type, kps)) == _LIST
-            and set(map(len, kps)) == _THREE):
+            and type(kps) is list and len(kps) == N_JOINTS):
+        return None
+    return seq, stamp, width, height, kps
+
+
+def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
+    """A plainly valid pose and its keypoints (25, 3) checked in a few vectorised steps, else None.
+
+    Accepts a subset of what :meth:`Pose.from_dict` accepts (JSON ints and floats only, no
+    integral floats for the integers); anything else goes to it, for its verdict and message.
+    """
+    head = _plain_head(data)
+    if head is None:
+        return None
+    seq, stamp, width, height, kps = head
+    if not (set(map(type, kps)) == _LIST and set(map(len, kps)) == _THREE):
         return None
     flat = list(chain.from_iterable(kps))
     if not set(map(type, flat)) <= _NUMBER_TYPES:
@@ -51,6 +62,40 @@ def _fast_pose(data: Any) -> tuple[Pose, np.ndarray] | None:
         return None
     arr = np.array(flat, dtype=np.float64).reshape(N_JOINTS, 3)
     return Pose(seq=seq, stamp=float(stamp), width=width, height=height, keypoints=kps), arr
+
+
+def fast_poses(payloads: list[Any]) -> list[tuple[Pose, np.ndarray] | None]:
+    """:func:`_fast_pose` of each payload (a round of robots), the keypoints of all of them
+    checked and converted at once: the same verdicts and numbers, the Python work per number
+    done in a few calls for the whole round, not in a dozen per pose. A round with a keypoint
+    list that is not plainly 25 triples of JSON numbers is checked pose by pose."""
+    if len(payloads) < 2:
+        return [_fast_pose(d) for d in payloads]
+    heads = [_plain_head(d) for d in payloads]
+    rows = [i for i, h in enumerate(heads) if h is not None]
+    out: list[tuple[Pose, np.ndarray] | None] = [None] * len(payloads)
+    if not rows:
+        return out
+    triples = list(chain.from_iterable(heads[i][4] for i in rows))
+    arr = None
+    if set(map(type, triples)) == _LIST and set(map(len, triples)) == _THREE:
+        flat = list(chain.from_iterable(triples))
+        if set(map(type, flat)) <= _NUMBER_TYPES:
+            try:
+                arr = np.array(flat, dtype=np.float64).reshape(len(rows), N_JOINTS, 3)
+            except OverflowError:  # an integer beyond float range
+                arr = None
+    if arr is None:
+        for i in rows:
+            out[i] = _fast_pose(payloads[i])
+        return out
+    with np.errstate(invalid="ignore"):
+        xy, c = np.abs(arr[..., :2]).reshape(len(rows), -1), arr[..., 2]
+        ok = (xy <= _LIMIT).all(axis=1) & (c >= 0.0).all(axis=1) & (c <= 1.0).all(axis=1)
+    for k in np.flatnonzero(ok).tolist():
+        seq, stamp, width, height, kps = heads[rows[k]]
+        out[rows[k]] = Pose(seq=seq, stamp=float(stamp), width=width, height=height, keypoints=kps), arr[k].copy()
+    return out
 
 
 _LIST = {list}

@@ -33,10 +33,16 @@ import numpy as np
 
 from gwr.body25 import JOINTS
 from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
-from gwr.filters import OneEuroFilter, pooled_noise_floor, smooth_sequence
+from gwr.filters import (
+    OneEuroFilter,
+    pooled_noise_floor,
+    smooth_sequence,
+    smooth_sequences,
+)
 from gwr.params import GWRParams
 from gwr.phase import PhaseReference, PhaseTracker, PhaseUpdate, align, refine
 from gwr.positioning import confident
+from gwr.refine import refine_many
 from gwr.scoring import (
     ORIGIN_SEARCH_S,
     frame_errors,
@@ -251,7 +257,8 @@ class RobotState:
         else:
             self.lead.append((raw, update.clock))
 
-    def rep_verdict(self, params: GWRParams, tempo: float, thresholds: np.ndarray | None) -> dict[str, Any]:
+    def rep_verdict(self, params: GWRParams, tempo: float, thresholds: np.ndarray | None,
+                    smoothed: np.ndarray | None = None, phases: np.ndarray | None = None) -> dict[str, Any]:
         """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
 
         Live, each frame's phase is the forward filter's, which lags the person by a frame or two
@@ -262,15 +269,17 @@ class RobotState:
         few steps of the live phases (:func:`gwr.phase.refine`) and scored there, so what Pepper
         says about a rep depends on neither lag. ``thresholds``: the red thresholds in force when
         its last frame was tracked (a batch tracks a robot's later frames, and may start its next
-        rep, before this verdict).
+        rep, before this verdict). ``smoothed``, ``phases``: the rep's frames smoothed and placed
+        already (:func:`rep_verdicts`).
         """
-        clock = np.array([c for _, c, _, _ in self.rep])
+        clock = self.rep_clock()
         followed = self.followed
-        if followed.in_motion and self.tracker is not None and self.tracker.reps == 1:
-            tempo = self._first_rep_origin(params, tempo)
-        frames = smooth_sequence(np.stack([f for f, _, _, _ in self.rep]), clock)
-        live = np.array([p for _, _, p, _ in self.rep])
-        phases = refine(followed.reference, frames, self.standing, clock, self.scale, live)
+        if smoothed is None:
+            tempo = self.rep_tempo(params, tempo)
+            smoothed = smooth_sequence(self.rep_frames(), clock)
+        frames = smoothed
+        if phases is None:
+            phases = refine(followed.reference, frames, self.standing, clock, self.scale, self.rep_phases())
         errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale,
                               tolerance=timing_tolerance(clock, params, followed.reference.fps))
         red = red_joints(errors, params, thresholds)
@@ -285,6 +294,14 @@ class RobotState:
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
                 **rep_summary(errors, red, params, tempo)}
+
+    def rep_tempo(self, params: GWRParams, tempo: float) -> float:
+        """The finished rep's tempo: the tracker's, but for the first rep along a trajectory whose
+        first step is in motion the one from the origin found for it (:meth:`_first_rep_origin`,
+        which moves the person's origin: before the rep's frames are placed again)."""
+        if self.followed.in_motion and self.tracker is not None and self.tracker.reps == 1:
+            return self._first_rep_origin(params, tempo)
+        return tempo
 
     def _first_rep_origin(self, params: GWRParams, tempo: float) -> float:
         """The first rep's tempo, and the origin the tracker measures the person from afterwards,
@@ -318,5 +335,31 @@ class RobotState:
         self.tracker.reanchor(frames[best], scale)
         return trial.reps[0].tempo
 
+    def rep_frames(self) -> np.ndarray:
+        """The frames of the rep in progress as received (k, 25, 3)."""
+        return np.stack([f for f, _, _, _ in self.rep])
+
+    def rep_phases(self) -> np.ndarray:
+        """The live tracker's phase (k,) of each frame of the rep in progress."""
+        return np.array([p for _, _, p, _ in self.rep])
+
+    def rep_clock(self) -> np.ndarray:
+        """The tracker's clock (k,) at each frame of the rep in progress."""
+        return np.array([c for _, c, _, _ in self.rep])
+
     def describe(self) -> dict[str, Any]:
         return {"mode": self.mode, "user": self.user, "exercise": self.exercise, "reps": self.reps}
+
+
+def rep_verdicts(states: list[RobotState], params: GWRParams, tempos: list[float],
+                 thresholds: list[np.ndarray | None]) -> list[dict[str, Any]]:
+    """:meth:`RobotState.rep_verdict` of robots whose reps end in one round (distinct robots), their
+    frames smoothed and placed again together (:func:`gwr.filters.smooth_sequences`,
+    :func:`gwr.refine.refine_many`: each the numbers it gets alone)."""
+    tempos = [st.rep_tempo(params, tempo) for st, tempo in zip(states, tempos)]  # may move an origin first
+    clocks = [st.rep_clock() for st in states]
+    smoothed = smooth_sequences([st.rep_frames() for st in states], clocks)
+    phases = refine_many([st.followed.reference for st in states], smoothed, [st.standing for st in states], clocks,
+                         [st.scale for st in states], [st.rep_phases() for st in states])
+    return [st.rep_verdict(params, tempo, thr, frames, at)
+            for st, tempo, thr, frames, at in zip(states, tempos, thresholds, smoothed, phases)]

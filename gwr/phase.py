@@ -50,11 +50,11 @@ from gwr.parts import (
     MEMBERS,
     PART,
     PartObserver,
-    displacements,
     measure,
     part_displacement,
 )
 from gwr.phase_kernels import costs, joint_weights, move, spread_beliefs, viterbi
+from gwr.refine import refine_many
 from gwr.reps import RepCounter, RepSpan
 from gwr.rows import stack_rows
 
@@ -357,10 +357,14 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
             by_ref.setdefault(id(r), []).append(i)
         for rows in by_ref.values():  # chunks small enough for the cache: (rows, states, joints)
             ref = refs[rows[0]]
+            # rows of like support chunked together, narrowest first: a chunk is as wide as its widest row
+            widths = support[rows].sum(axis=1)
+            order = np.argsort(widths, kind="stable")
+            rows, widths = np.asarray(rows)[order], widths[order]
             for lo in range(0, len(rows), COST_ROWS):
-                chunk = np.array(rows[lo:lo + COST_ROWS]) if len(rows) < len(refs) else slice(lo, lo + COST_ROWS)
+                chunk = rows[lo:lo + COST_ROWS]
                 held = support[chunk]
-                width = int(held.sum(axis=1).max())
+                width = int(widths[lo:lo + COST_ROWS][-1])
                 at = np.argsort(~held, axis=1, kind="stable")[:, :width]  # the supported states first
                 block = np.full(held.shape, np.inf)
                 np.put_along_axis(block, at, costs(ref._tx[at], ref._ty[at], disp[chunk][:, ref.used],
@@ -428,21 +432,5 @@ def refine(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarra
            scale: float, around: np.ndarray, window_steps: float = 8.0) -> np.ndarray:
     """The Viterbi phases (n,) of a stretch of frames, searched within ``window_steps`` of the live
     tracker's phases ``around`` (n,): a finished rep seen whole, without the live filter's lag, at
-    a fraction of a whole alignment's cost."""
-    ref = reference
-    kp = np.asarray(keypoints, dtype=np.float64)
-    around = np.asarray(around, dtype=np.float64)
-    observer = PartObserver(standing, scale, ref.part_range)
-    costs = np.full((len(kp), ref.n_states), np.inf)
-    if len(kp):
-        # each frame's cost at the states of its window only (each state's cost is what it is
-        # alone: gwr.phase_kernels), gathered from a few more states than the window holds
-        reach = math.ceil(window_steps * ref.params.substeps) + 1
-        centre = np.clip(np.nan_to_num(around * ref.params.substeps), -reach - 1, ref.n_states + reach)
-        idx = np.rint(centre).astype(np.intp)[:, None] + np.arange(-reach, reach + 1)
-        states = np.clip(idx, 0, ref.n_states - 1)
-        inside = (idx == states) & (np.abs(ref.states[states] - around[:, None]) <= window_steps)
-        rows = np.broadcast_to(np.arange(len(kp))[:, None], idx.shape)
-        costs[rows[inside], states[inside]] = ref.costs(*displacements(kp, [observer] * len(kp)), states=states)[inside]
-    first = np.flatnonzero(np.isfinite(costs[0]))
-    return ref.states[viterbi(ref, costs, np.asarray(stamps, dtype=np.float64), first)]
+    a fraction of a whole alignment's cost (several reps at once: :func:`gwr.refine.refine_many`)."""
+    return refine_many([reference], [keypoints], [standing], [stamps], [scale], [around], window_steps)[0]

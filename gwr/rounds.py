@@ -23,8 +23,14 @@ import numpy as np
 from gwr.body25 import JOINTS, N_JOINTS
 from gwr.feedback import red_joints, rescale
 from gwr.filters import filter_many
-from gwr.intake import _fast_pose, _Frame
-from gwr.live import ENROLL_BUFFER_FRAMES, STANDING_PLAUSIBLE_PX, Followed, RobotState
+from gwr.intake import _Frame, fast_poses
+from gwr.live import (
+    ENROLL_BUFFER_FRAMES,
+    STANDING_PLAUSIBLE_PX,
+    Followed,
+    RobotState,
+    rep_verdicts,
+)
 from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.phase_kernels import prepare_many
@@ -66,7 +72,8 @@ class PoseRounds:
     def _parse_round(self, items: list[tuple]) -> list[_Frame]:
         """One pose per robot: parse each, then filter and track them all at once (what the
         feedback needs; the rest waits for :meth:`_after_round`)."""
-        parsed = [self._parse(r, p, t) for _, r, p, t in items]
+        checked = fast_poses([p for _, _, p, _ in items])
+        parsed = [self._parse(r, p, t, fast) for (_, r, p, t), fast in zip(items, checked)]
         frames = [f for f in parsed if f is not None]
         live = [f for f in frames if f.mode != "idle" and f.usable]
         if live:
@@ -109,23 +116,29 @@ class PoseRounds:
                                                [f.pose.stamp for f in later],
                                                [f.update is not None and f.update.measures_wobble for f in later])):
             f.still = still
+        done: list[_Frame] = []  # the frames that finish a rep: their verdicts worked out together
         for f in frames:
             if f.update is not None:
                 f.state.tracked(f.update, f.keypoints, f.still, self.params)
-            if f.expected is None or f.mode != f.state.mode:
-                continue
-            if f.mode == "exercise":
-                self._rep_so_far(f)
-            else:
+            if f.expected is not None and f.mode == f.state.mode == "exercise" and self._rep_so_far(f):
+                done.append(f)
+        verdicts = dict(zip(map(id, done), rep_verdicts([f.state for f in done], self.params,
+                                                         [f.update.rep.tempo for f in done],
+                                                         [f.thresholds for f in done]))) if done else {}
+        for f in frames:  # events in pose order
+            if id(f) in verdicts:
+                self._rep_done(f, verdicts[id(f)])
+            elif f.expected is not None and f.mode == f.state.mode == "enroll":
                 self._enroll_frame(f)
 
-    def _parse(self, robot: str, payload: Any, arrival: float) -> _Frame | None:
-        """Validate one pose, scale it to the model's frame; the robot's arrival bookkeeping."""
+    def _parse(self, robot: str, payload: Any, arrival: float,
+               fast: tuple[Pose, np.ndarray] | None = None) -> _Frame | None:
+        """Validate one pose (``fast``: it and its keypoints when plainly valid,
+        :func:`gwr.intake.fast_poses`), scale it to the model's frame; the robot's arrival bookkeeping."""
         st = self.robots.get(robot)
         if st is None:  # no longer served here (another replica took it): not ours to answer
             return None
         st.stats["poses_in"] += 1
-        fast = _fast_pose(payload)
         if fast is not None:
             pose, kp = fast
         else:  # not plainly valid: the contract's validator decides and says why
@@ -282,17 +295,20 @@ class PoseRounds:
         self.bus.publish(keys["feedback"], message)
         st.stats["feedback_out"] += 1
 
-    def _rep_so_far(self, f: _Frame) -> None:
-        """Keep a tracked frame for its rep; a rep it finishes gets its verdict (``rep_done``)."""
+    def _rep_so_far(self, f: _Frame) -> bool:
+        """Keep a tracked frame for its rep; True when it finishes the rep (its verdict is due)."""
         st, u = f.state, f.update
         if u is None:
-            return
+            return False
         st.rep_so_far(f.raw, f.pose.stamp, u)
-        if u.finished and u.rep is not None:
-            st.stats["reps"] = f.reps
-            self._emit(st, RepDone.from_fields({"rep": f.reps, "user": f.user, "exercise": st.exercise,
-                                                **st.rep_verdict(self.params, u.rep.tempo, f.thresholds)}))
-            st.rep = []
+        return u.finished and u.rep is not None
+
+    def _rep_done(self, f: _Frame, verdict: dict[str, Any]) -> None:
+        """A finished rep's verdict (:func:`gwr.live.rep_verdicts`) goes out (``rep_done``)."""
+        st = f.state
+        st.stats["reps"] = f.reps
+        self._emit(st, RepDone.from_fields({"rep": f.reps, "user": f.user, "exercise": st.exercise, **verdict}))
+        st.rep = []
 
     # ------------------------------------------------------------------ enrolment
     def _enroll_frame(self, f: _Frame) -> None:
