@@ -33,7 +33,6 @@ def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np
         ref = refs[reps[0]]
         kps = [np.asarray(keypoints[i], dtype=np.float64) for i in reps]
         around = np.concatenate([np.asarray(arounds[i], dtype=np.float64) for i in reps])
-        observers = [o for i, kp in zip(reps, kps) for o in [PartObserver(standings[i], scales[i], ref.part_range)] * len(kp)]
         kp = np.concatenate(kps)
         costs = np.full((len(kp), ref.n_states), np.inf)
         if len(kp):
@@ -45,7 +44,11 @@ def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np
             states = np.clip(idx, 0, ref.n_states - 1)
             inside = (idx == states) & (np.abs(ref.states[states] - around[:, None]) <= window_steps)
             rows = np.broadcast_to(np.arange(len(kp))[:, None], idx.shape)
-            costs[rows[inside], states[inside]] = ref.costs(*displacements(kp, observers), states=states)[inside]
+            # each rep's displacements from its person's origin (row by row: the same bits as all at once)
+            measured = [displacements(k, [PartObserver(standings[i], scales[i], ref.part_range)] * len(k))
+                        for i, k in zip(reps, kps) if len(k)]
+            disp, seen, departure = (np.concatenate(parts) for parts in zip(*measured))
+            costs[rows[inside], states[inside]] = ref.costs(disp, seen, departure, states=states)[inside]
         bounds = np.cumsum([0] + [len(k) for k in kps])
         each = [costs[a:b] for a, b in pairwise(bounds)]
         paths = viterbi_many(ref, each, [np.asarray(stamps[i], dtype=np.float64) for i in reps],
