@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from itertools import compress
 from typing import Any
 
 import numpy as np
@@ -245,46 +246,60 @@ class PoseRounds:
             d = errors.sum(axis=1) / count
         else:
             d = np.where(count > 0, np.where(present, errors, 0.0).sum(axis=1) / np.maximum(count, 1), 0.0)
-        rounded = round_to(errors, 3).tolist()
-        for i, f in enumerate(active):
-            f.errors, f.red = errors[i], red[i]
-            self._feedback(f, errors[i], red[i], rounded[i], float(d[i]), bool(count[i] == N_JOINTS))
+        rounded, shown = round_to(errors, 3).tolist(), self._debounced([f.state for f in active], red).tolist()
+        for f, e, r, row, joint_red, mean, complete in zip(active, errors, red, rounded, shown, d.tolist(),
+                                                          (count == N_JOINTS).tolist()):
+            f.errors, f.red = e, r
+            self._feedback(f, row, joint_red, mean, complete)
 
     def _default_thresholds(self) -> np.ndarray:
         """``d_t,pose`` for every joint (25,): the red threshold before a person's own is measured."""
         return np.full(N_JOINTS, self.params.d_pose_px)
 
-    def _debounced(self, st: RobotState, red: np.ndarray) -> np.ndarray:
-        """Red on the tablet: over the joint's threshold in most of the last ``red_window`` frames.
+    def _debounced(self, states: list[RobotState], red: np.ndarray) -> np.ndarray:
+        """Red on the tablet (n, 25) for a round's robots (distinct) whose joints are ``red`` (n, 25)
+        now: over the joint's threshold in most of the robot's last ``red_window`` frames.
 
         One frame of keypoint jitter past the threshold would otherwise make joints flicker red;
         the majority vote costs one frame (33 ms at 30 fps) before a real error shows. The rep
-        summaries use every frame's own verdict.
+        summaries use every frame's own verdict. Each robot keeps its last frames' red joints and
+        their counts (bool + bool is "or", so counts are uint8 sums); the round's counts are
+        added and compared at once.
         """
-        if self.red_window <= 1:
+        window = self.red_window
+        if window <= 1:
             return red
-        recent, votes = st.recent_red, st.red_votes  # votes: the counts of recent (bool + bool is "or")
-        recent.append(red)
+        votes = np.stack([st.red_votes for st in states])
         votes += red
-        if len(recent) > self.red_window:
-            votes -= recent.popleft()
-        if len(recent) == 1:
-            return red
-        return votes >= min(len(recent), self.red_window // 2 + 1)
+        need = np.empty(len(states), dtype=np.intp)  # the majority of each robot's frames so far
+        gone: list[int] = []
+        oldest: list[np.ndarray] = []
+        for i, st in enumerate(states):
+            recent = st.recent_red
+            recent.append(red[i])
+            if len(recent) > window:
+                gone.append(i)
+                oldest.append(recent.popleft())
+            need[i] = min(len(recent), window // 2 + 1)
+            st.red_votes = votes[i]  # a view of the round's counts, each robot its own row
+        if gone:
+            votes[gone] -= np.stack(oldest)
+        shown = votes >= need[:, None]
+        first = need == 1  # a robot's first frame: its own verdict
+        if np.count_nonzero(first):
+            shown[first] = red[first]
+        return shown
 
-    def _feedback(self, f: _Frame, errors: np.ndarray, red: np.ndarray, rounded: list[float], d: float,
-                  complete: bool) -> None:
-        """Publish one pose's feedback (``rounded``: its errors to 3 decimals, ``d`` their mean,
-        ``complete``: every joint seen)."""
+    def _feedback(self, f: _Frame, rounded: list[float], joint_red: list[bool], d: float, complete: bool) -> None:
+        """Publish one pose's feedback (``rounded``: its errors to 3 decimals, ``joint_red``: the
+        joints shown red, ``d`` the errors' mean, ``complete``: every joint seen)."""
         st, u = f.state, f.update
-        shown = self._debounced(st, red)
         n_steps = len(f.expected)
         tempo = u.tempo if u is not None else 0.0
-        joint_red = shown.tolist()
         message = Feedback(
             seq=f.pose.seq, frame=st.rep_frame if u is not None and u.in_rep else 0,
             joint_error_px=rounded if complete else [None if math.isnan(e) else e for e in rounded],
-            joint_red=joint_red, flagged=[name for name, r in zip(JOINTS, joint_red) if r],
+            joint_red=joint_red, flagged=list(compress(JOINTS, joint_red)),
             d_pose_px=round(d, 3), rep=f.reps,
             phase=round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
             tempo=round(tempo, 4),
