@@ -14,6 +14,7 @@ import numpy as np
 
 from gwr.body25 import FEET, INDEX, N_JOINTS
 from gwr.feedback import ANCHOR_SCALE_PX, feet_translation
+from gwr.rows import stack_rows
 
 # part -> (joint, the joints whose mean is its origin; none: the feet, found robustly)
 PHASE_PARTS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
@@ -121,10 +122,10 @@ def measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.nd
     if len(observers) == 1 or all(other is o for other in observers):  # one person's frames: its arrays, broadcast
         st_xy, local, scale, part_range = o._st_xy, o._st_local, o.scale, o.part_range
     else:
-        st_xy = np.stack([o._st_xy for o in observers])
-        local = np.stack([o._st_local for o in observers])
+        st_xy = stack_rows([o._st_xy for o in observers])
+        local = stack_rows([o._st_local for o in observers])
         scale = np.array([o.scale for o in observers])[:, None, None]
-        part_range = np.stack([o.part_range for o in observers])
+        part_range = stack_rows([o.part_range for o in observers])
     m = len(keypoints)
     xy = keypoints[..., :2]
     present = keypoints[..., 2] > 0

@@ -269,7 +269,7 @@ class PoseRounds:
         window = self.red_window
         if window <= 1:
             return red
-        votes = np.stack([st.red_votes for st in states])
+        votes = np.array([st.red_votes for st in states])  # a copy, even of one robot's
         votes += red
         need = np.empty(len(states), dtype=np.intp)  # the majority of each robot's frames so far
         gone: list[int] = []
