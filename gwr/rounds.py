@@ -271,22 +271,25 @@ class PoseRounds:
             return red
         votes = np.array([st.red_votes for st in states])  # a copy, even of one robot's
         votes += red
-        need = np.empty(len(states), dtype=np.intp)  # the majority of each robot's frames so far
+        need: list[int] = []  # the majority of each robot's frames so far
         gone: list[int] = []
         oldest: list[np.ndarray] = []
+        first: list[int] = []  # a robot's first frame: its own verdict
+        majority = window // 2 + 1
         for i, st in enumerate(states):
             recent = st.recent_red
             recent.append(red[i])
             if len(recent) > window:
                 gone.append(i)
                 oldest.append(recent.popleft())
-            need[i] = min(len(recent), window // 2 + 1)
+            elif len(recent) == 1:
+                first.append(i)
+            need.append(min(len(recent), majority))
             st.red_votes = votes[i]  # a view of the round's counts, each robot its own row
         if gone:
-            votes[gone] -= np.stack(oldest)
-        shown = votes >= need[:, None]
-        first = need == 1  # a robot's first frame: its own verdict
-        if np.count_nonzero(first):
+            votes[gone] -= np.array(oldest)
+        shown = votes >= (need[0] if len(need) == 1 else np.array(need)[:, None])
+        if first:
             shown[first] = red[first]
         return shown
 
