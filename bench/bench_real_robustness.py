@@ -14,13 +14,8 @@ JSON in ``bench/results/real_robustness.json``.
 """
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
-import logging
-import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from controller.commands.train import train_model  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
 from tests.real_data import load, mirrored_video, spurious_joints  # noqa: E402
+
+import clip_rows  # noqa: E402  (bench/, beside this script)
 
 RESULTS = Path(__file__).parent / "results" / "real_robustness.json"
 CLIPS = ("cdc_half_squat_home", "fitnessscape_back_squat_gym", "uiprmd_deep_squat_s01")
@@ -58,24 +55,14 @@ def measure(name: str) -> dict[str, Any]:
     return row
 
 
+def _line(r: dict[str, Any]) -> str:
+    return (f"{r['clip']:<30} spurious joints, most flagged: as seen {max(r['as_seen'].values())}, "
+            f"dropped {max(r['dropped'].values())}; mirrored video: without {r['mirrored_video_without']}, "
+            f"with {r['mirrored_video_with']}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args(argv)
-    logging.disable(logging.WARNING)
-    rows = [measure(name) for name in CLIPS]
-    result = {"rows": rows, "ok": sum(r["ok"] for r in rows), "of": len(rows),
-              "when": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
-    for r in rows:
-        print(f"{r['clip']:<30} spurious joints, most flagged: as seen {max(r['as_seen'].values())}, "
-              f"dropped {max(r['dropped'].values())}; mirrored video: without {r['mirrored_video_without']}, "
-              f"with {r['mirrored_video_with']}  {'ok' if r['ok'] else 'FAIL'}")
-    print(f"{result['ok']} of {result['of']} ok; wrote {args.out}")
-    return 0
+    return clip_rows.run(__doc__, RESULTS, lambda: [measure(name) for name in CLIPS], _line, argv)
 
 
 if __name__ == "__main__":

@@ -9,12 +9,7 @@ still. JSON in ``bench/results/real_tempo.json``.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import logging
-import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from controller.commands.train import train_model  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
 from tests.real_data import clip_names, faster, load  # noqa: E402
+
+import clip_rows  # noqa: E402  (bench/, beside this script)
 
 RESULTS = Path(__file__).parent / "results" / "real_tempo.json"
 LEAD_IN = 10
@@ -49,25 +46,16 @@ def measure(name: str, rep: int, tail: int) -> dict[str, Any]:
     return row
 
 
+def _line(r: dict[str, Any]) -> str:
+    own, fast, fastest = (r[f"x{f:g}"] for f in FACTORS)
+    return (f"{r['clip']:<34} rep {r['rep']} tail {r['tail']:>2}  own {own['tempo']} ({own['flagged']} flagged)  "
+            f"1.6x {fast['tempo']} too_fast {fast['too_fast']}  2x {fastest['tempo']}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args(argv)
-    logging.disable(logging.WARNING)
-    rows = [measure(name, rep, tail) for name in clip_names() for rep in (1, 2) if rep <= len(load(name).reps)
-            for tail in (0, 10)]
-    result = {"rows": rows, "ok": sum(r["ok"] for r in rows), "of": len(rows),
-              "when": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
-    for r in rows:
-        own, fast, fastest = (r[f"x{f:g}"] for f in FACTORS)
-        print(f"{r['clip']:<34} rep {r['rep']} tail {r['tail']:>2}  own {own['tempo']} ({own['flagged']} flagged)  "
-              f"1.6x {fast['tempo']} too_fast {fast['too_fast']}  2x {fastest['tempo']}  {'ok' if r['ok'] else 'FAIL'}")
-    print(f"{result['ok']} of {result['of']} ok; wrote {args.out}")
-    return 0
+    return clip_rows.run(__doc__, RESULTS, lambda: [measure(name, rep, tail) for name in clip_names()
+                                                    for rep in (1, 2) if rep <= len(load(name).reps)
+                                                    for tail in (0, 10)], _line, argv)
 
 
 if __name__ == "__main__":
