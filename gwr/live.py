@@ -50,7 +50,7 @@ from gwr.scoring import (
     starts_in_motion,
     timing_tolerance,
 )
-from gwr.stillness import STILL_FRAMES, StillnessGate, standing_pose
+from gwr.stillness import REFERENCE_FPS, STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
 from gwr.verdict import rep_summary
 
@@ -311,7 +311,7 @@ class RobotState:
         coming up, 5-10 % slow: a rep 1.6x the expert's read 1.47. Once per tracker, after the
         rep's last frame: a few alignments of a second and a rep (0.1-0.2 s on this machine)."""
         start = self.rep[0][1]
-        lead = [(f, c) for f, c in self.lead if start - ORIGIN_SEARCH_S - STILL_FRAMES / 30.0 <= c < start]
+        lead = [(f, c) for f, c in self.lead if start - ORIGIN_SEARCH_S - STILL_FRAMES / REFERENCE_FPS <= c < start]
         if not lead:
             return tempo
         clock = np.array([c for _, c in lead] + [c for _, c, _, _ in self.rep])

@@ -29,9 +29,7 @@ def drop_unreliable(keypoints: np.ndarray, min_confidence: float) -> np.ndarray:
     c = out[..., 2]
     if not c.size or c.min() >= min_confidence:  # the usual live pose: every joint confident
         return out
-    low = (c > 0) & (c < min_confidence)
-    if np.count_nonzero(low):
-        out[low] = 0.0
+    out[(c > 0) & (c < min_confidence)] = 0.0
     return out
 
 

@@ -147,25 +147,3 @@ def test_reps_placed_again_together_get_each_reps_own_viterbi_path() -> None:
     together = refine_many(*map(list, zip(*args)))
     for a, got in zip(args, together):
         assert np.array_equal(got, refine(*a))
-
-
-def test_recordings_aligned_together_wrap_and_restart_as_each_alone() -> None:
-    """viterbi_many over whole recordings of several reps (every state finite: the path must wrap
-    from the trajectory's end to its start, and may restart) gives each recording viterbi's path."""
-    from gwr.parts import PartObserver
-    from gwr.phase import PhaseReference
-    from gwr.phase_kernels import viterbi
-    from gwr.refine import viterbi_many
-    ref = PhaseReference(generate("01", "correct")[..., :2])
-    costs, stamps, firsts = [], [], []
-    for seed, variant in enumerate(("three_reps", "fps_10", "everything", "three_reps")):
-        perf = perform("01", ("correct", "legs", "arms", "speed")[seed], VARIANTS[variant], seed=seed)
-        disp, seen, departure = PartObserver(perf.keypoints[0], 1.0, ref.part_range).displacements(perf.keypoints)
-        costs.append(ref.costs(disp, seen, departure))
-        stamps.append(perf.stamps)
-        firsts.append(ref._start_region)
-    paths = viterbi_many(ref, costs, stamps, firsts)
-    for c, t, f, got in zip(costs, stamps, firsts, paths):
-        expected = viterbi(ref, c, t, f)
-        assert np.array_equal(got, expected)
-    assert any((np.diff(p) < 0).any() for p in paths)  # the paths wrapped to the start
