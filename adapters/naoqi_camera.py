@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from adapters.frames import fit_frame
-from adapters.naoqi_link import RETRY_NEVER, NaoqiLink, QiCallError
+from adapters.naoqi_link import RETRY_NEVER, RETRY_UNSENT, NaoqiLink, QiCallError
 from adapters.robot import RobotConnectionError, RobotError
 
 logger = logging.getLogger(__name__)
@@ -143,25 +143,40 @@ class NaoqiCamera:
         return await asyncio.shield(task)
 
     async def _subscribe_now(self, resolution: int) -> str:
-        await self._release_stale()
-        handle = await self._link.call("ALVideoDevice", "subscribeCamera", CAMERA_NAME, K_TOP_CAMERA, resolution,
-                                       K_BGR_COLOR_SPACE, self.fps)
-        if not handle:
-            raise RobotError(f"ALVideoDevice.subscribeCamera on {self._link.url} gave no handle: the camera has "
-                             f"too many subscribers (NAOqi allows six per name); restart NAOqi if it persists")
-        self.handle, self._generation = str(handle), self._link.generation
-        logger.info("subscribed to the top camera of %s as %r (%s)", self._link.url, self.handle,
-                    resolution_label(resolution))
-        return self.handle
+        """A ``subscribeCamera`` whose answer was lost with the link may have subscribed on the robot:
+        it is never simply repeated; the next pass releases what it made, before and after."""
+        for attempt in (0, 1):
+            await self._release_stale()
+            try:
+                handle = await self._link.call("ALVideoDevice", "subscribeCamera", CAMERA_NAME, K_TOP_CAMERA,
+                                               resolution, K_BGR_COLOR_SPACE, self.fps, retry=RETRY_UNSENT)
+            except RobotConnectionError:
+                if attempt:
+                    raise
+                logger.warning("robot at %s: the link went while subscribing to the camera; subscribing again",
+                               self._link.url)
+                continue
+            if not handle:
+                raise RobotError(f"ALVideoDevice.subscribeCamera on {self._link.url} gave no handle: the camera "
+                                 f"has too many subscribers (NAOqi allows six per name); restart NAOqi if it "
+                                 f"persists")
+            self.handle, self._generation = str(handle), self._link.generation
+            if attempt:  # the lost call may have reached the robot only now
+                await self._release_stale(keep=self.handle)
+            logger.info("subscribed to the top camera of %s as %r (%s)", self._link.url, self.handle,
+                        resolution_label(resolution))
+            return self.handle
+        raise AssertionError("unreachable")
 
-    async def _release_stale(self, final: bool = False) -> None:
-        """Unsubscribe every ``pepper_coach*`` subscription on the robot (none of them is in use)."""
-        stale = [h for h in await self._link.call("ALVideoDevice", "getSubscribers") if str(h).startswith(CAMERA_NAME)]
+    async def _release_stale(self, final: bool = False, keep: str | None = None) -> None:
+        """Unsubscribe every ``pepper_coach*`` subscription on the robot but ``keep`` (none is in use)."""
+        stale = [str(h) for h in await self._link.call("ALVideoDevice", "getSubscribers")
+                 if str(h).startswith(CAMERA_NAME) and str(h) != keep]
         for handle in stale:
             await self._link.call("ALVideoDevice", "unsubscribe", handle)
         if stale and not final:
             self.released_stale.extend(stale)
-            logger.warning("robot at %s: released %d camera subscription(s) left by earlier sessions: %s",
+            logger.warning("robot at %s: released %d camera subscription(s) left by earlier sessions or lost calls: %s",
                            self._link.url, len(stale), ", ".join(stale))
         elif stale:
             logger.info("robot at %s: released %s", self._link.url, ", ".join(stale))

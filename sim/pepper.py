@@ -141,6 +141,7 @@ class SimulatedPepper:
         self.battery_percent = battery_percent
         self.camera_subscribers: dict[str, Any] = {}
         self.camera_available = True  # False: subscribeCamera answers an empty handle, as a robot whose camera failed
+        self.on_call: Callable[[Call], None] | None = None  # runs inside each call, before it acts: a test's fault
         self.frames_served = self.frames_head_moving = self.head_commanded = 0
         self.certificate_sha256: str | None = None
         self._port = port
@@ -277,8 +278,11 @@ class SimulatedPepper:
         return self.link_rates[resolution]
 
     def _record(self, service: str, method: str, args: tuple[Any, ...]) -> None:
+        call = Call(service, method, args, time.monotonic())
         with self._lock:
-            self.calls.append(Call(service, method, args, time.monotonic()))
+            self.calls.append(call)
+        if self.on_call is not None:
+            self.on_call(call)
 
     def _refused(self, service: str, method: str, args: tuple[Any, ...], reason: str) -> None:
         logger.info("simulated Pepper refused %s.%s%r: %s", service, method, args, reason)

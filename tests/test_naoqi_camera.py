@@ -132,6 +132,24 @@ def test_after_a_wifi_drop_the_stale_subscription_is_released_and_one_remains(pe
     assert pepper.camera_subscribers == {}
 
 
+def test_a_wifi_drop_while_subscribing_leaves_one_subscription(pepper, run):
+    """The robot makes the subscription, its answer is lost with the link: subscribing again must not
+    leave the first one behind (NAOqi keeps it, and six of them block the camera)."""
+    robot = connected(run, pepper)
+    drops: list[int] = []
+
+    def drop_during_the_first_subscribe(call) -> None:
+        if call.method == "subscribeCamera" and not drops:
+            drops.append(pepper.drop_links())
+    pepper.on_call = drop_during_the_first_subscribe
+    assert run(robot.get_frame()).shape == (FRAME_HEIGHT, FRAME_WIDTH, 3)
+    assert drops and drops[0] >= 1
+    assert len(pepper.calls_to("ALVideoDevice", "subscribeCamera")) == 2
+    assert list(pepper.camera_subscribers) == [robot.camera.handle]
+    run(robot.close())
+    assert pepper.camera_subscribers == {}
+
+
 @pytest.mark.parametrize("rates, chosen", [
     ({0: 30.0, 1: 20.0, 2: 5.0, 3: 1.0}, K_QVGA),
     (LINK_RATES["gigabit"], K_VGA),
