@@ -309,7 +309,8 @@ class RobotState:
         live): the pose before the rep, up to ``ORIGIN_SEARCH_S``, whose alignment of the rep
         costs least. From the still standing pose the person reads ahead going down and behind
         coming up, 5-10 % slow: a rep 1.6x the expert's read 1.47. Once per tracker, after the
-        rep's last frame: a few alignments of a second and a rep (0.1-0.2 s on this machine)."""
+        rep's last frame: an alignment of a second and a rep, and the candidates near it (0.13-0.16 s
+        on this machine)."""
         start = self.rep[0][1]
         lead = [(f, c) for f, c in self.lead if start - ORIGIN_SEARCH_S - STILL_FRAMES / REFERENCE_FPS <= c < start]
         if not lead:
@@ -324,7 +325,7 @@ class RobotState:
         seen = int((self.standing[:, 2] > 0).sum())
         near = np.flatnonzero((clock[:ahead] >= start - ORIGIN_SEARCH_S) & ((frames[:ahead, :, 2] > 0).sum(axis=1) >= seen))
         candidates = near[::max(1, -(-len(near) // ORIGIN_CANDIDATES))]
-        best, scale, trial = origin_search(ref, frames, clock, rows, candidates, self.scale,
+        best, scale, trial = origin_search(ref, frames, clock, rows, candidates, self.scale, first.phase,
                                            float(np.mean(first.cost[rows])), params)
         if trial is None:
             return first.reps[0].tempo

@@ -54,7 +54,7 @@ from gwr.parts import (
     part_displacement,
 )
 from gwr.phase_kernels import costs, joint_weights, move, spread_beliefs, viterbi
-from gwr.refine import refine_many
+from gwr.refine import refine_many, window_costs
 from gwr.reps import RepCounter, RepSpan
 from gwr.rows import stack_rows
 
@@ -402,8 +402,11 @@ class Alignment:
 
 
 def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,
-          scale: float = 1.0) -> Alignment:
-    """Viterbi path of a whole recording (n, 25, 3) stamped ``stamps`` (n,) seconds; reps on it."""
+          scale: float = 1.0, around: np.ndarray | None = None, window_steps: float = 8.0) -> Alignment:
+    """Viterbi path of a whole recording (n, 25, 3) stamped ``stamps`` (n,) seconds; reps on it.
+
+    ``around`` (n,): the path searched within ``window_steps`` of these phases only (another
+    alignment of the same frames, from another origin: :func:`gwr.scoring.origin_search`)."""
     ref = reference
     kp = np.asarray(keypoints, dtype=np.float64)
     t = np.asarray(stamps, dtype=np.float64)
@@ -411,8 +414,14 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
     disp, seen, departure = PartObserver(standing, scale, ref.part_range).displacements(kp)
-    costs = ref.costs(disp, seen, departure)
-    path = viterbi(ref, costs, t, ref._start_region)
+    if around is None:
+        costs, first = ref.costs(disp, seen, departure), ref._start_region
+    else:
+        costs = window_costs(ref, disp, seen, departure, np.asarray(around, dtype=np.float64), window_steps)
+        reachable = np.flatnonzero(np.isfinite(costs[0]))
+        first = np.intersect1d(ref._start_region, reachable)
+        first = first if first.size else reachable
+    path = viterbi(ref, costs, t, first)
     phase = ref.states[path]
     counter = RepCounter(ref)
     in_rep = np.zeros(n, bool)

@@ -18,6 +18,25 @@ from gwr.parts import PartObserver, displacements
 from gwr.phase_kernels import viterbi
 
 
+def window_costs(ref: Any, disp: np.ndarray, seen: np.ndarray, departure: np.ndarray, around: np.ndarray,
+                 window_steps: float) -> np.ndarray:
+    """Each frame's costs (n, n_states) at the states within ``window_steps`` of its phase ``around``
+    (n,) only, +inf elsewhere: what a path kept near known phases needs, at a fraction of the work
+    (each state's cost is what it is alone: gwr.phase_kernels)."""
+    costs = np.full((len(disp), ref.n_states), np.inf)
+    if not len(disp):
+        return costs
+    # gathered from a few more states than the window holds
+    reach = math.ceil(window_steps * ref.params.substeps) + 1
+    centre = np.clip(np.nan_to_num(around * ref.params.substeps), -reach - 1, ref.n_states + reach)
+    idx = np.rint(centre).astype(np.intp)[:, None] + np.arange(-reach, reach + 1)
+    states = np.clip(idx, 0, ref.n_states - 1)
+    inside = (idx == states) & (np.abs(ref.states[states] - around[:, None]) <= window_steps)
+    rows = np.broadcast_to(np.arange(len(disp))[:, None], idx.shape)
+    costs[rows[inside], states[inside]] = ref.costs(disp, seen, departure, states=states)[inside]
+    return costs
+
+
 def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np.ndarray], stamps: list[np.ndarray],
                 scales: list[float], arounds: list[np.ndarray], window_steps: float = 8.0) -> list[np.ndarray]:
     """:func:`gwr.phase.refine` of each rep: ``refs[i]`` (a :class:`gwr.phase.PhaseReference`),
@@ -33,19 +52,11 @@ def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np
         kp = np.concatenate(kps)
         costs = np.full((len(kp), ref.n_states), np.inf)
         if len(kp):
-            # each frame's cost at the states of its window only (each state's cost is what it is
-            # alone: gwr.phase_kernels), gathered from a few more states than the window holds
-            reach = math.ceil(window_steps * ref.params.substeps) + 1
-            centre = np.clip(np.nan_to_num(around * ref.params.substeps), -reach - 1, ref.n_states + reach)
-            idx = np.rint(centre).astype(np.intp)[:, None] + np.arange(-reach, reach + 1)
-            states = np.clip(idx, 0, ref.n_states - 1)
-            inside = (idx == states) & (np.abs(ref.states[states] - around[:, None]) <= window_steps)
-            rows = np.broadcast_to(np.arange(len(kp))[:, None], idx.shape)
             # each rep's displacements from its person's origin (row by row: the same bits as all at once)
             measured = [displacements(k, [PartObserver(standings[i], scales[i], ref.part_range)] * len(k))
                         for i, k in zip(reps, kps) if len(k)]
             disp, seen, departure = (np.concatenate(parts) for parts in zip(*measured))
-            costs[rows[inside], states[inside]] = ref.costs(disp, seen, departure, states=states)[inside]
+            costs = window_costs(ref, disp, seen, departure, around, window_steps)
         bounds = np.cumsum([0] + [len(k) for k in kps])
         each = [costs[a:b] for a, b in pairwise(bounds)]
         for i, c in zip(reps, each):

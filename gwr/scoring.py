@@ -233,6 +233,7 @@ def unlike_standing(poses: np.ndarray, standing_like: np.ndarray, params: GWRPar
 
 
 ORIGIN_SEARCH_S = 1.0  # how long before the first rep the trajectory's first step is looked for
+ORIGIN_WINDOW_STEPS = 8.0  # how far (trajectory steps) a candidate origin's path is searched from the standing one's
 IN_MOTION_SHARE = 0.1  # of its fastest speed: a trajectory already this fast at its first step was cut in motion
 
 
@@ -246,21 +247,30 @@ def starts_in_motion(expected: np.ndarray, fps: float) -> bool:
 
 
 def origin_search(reference: PhaseReference, keypoints: np.ndarray, times: np.ndarray, rows: slice,
-                  candidates: np.ndarray, scale: float, least: float,
+                  candidates: np.ndarray, scale: float, around: np.ndarray, least: float,
                   params: GWRParams) -> tuple[int | None, float, Alignment | None]:
     """Among the frames ``candidates`` of a stretch (n, 25, 3) stamped ``times``, the one whose
     pose as the origin aligns the rep at ``rows`` at a cost below ``least`` and least of all,
-    finding that one rep: its index, its body scale and that alignment (None, ``scale``, None
-    when none does). Offline (:func:`rep_origin`) and live (a robot's first rep, :mod:`gwr.live`)."""
-    best, best_scale, best_alignment = None, scale, None
+    finding that one rep: its index, its body scale and that alignment (None, ``scale``, None when
+    none does). Offline (:func:`rep_origin`) and live (a robot's first rep, :mod:`gwr.live`).
+
+    ``around`` (n,) are the stretch's phases aligned from the person's standing pose: another
+    origin moves the path a few steps at most, so the candidates are ranked by their path within
+    :data:`ORIGIN_WINDOW_STEPS` of them (a tenth of the states), and the best ones aligned whole
+    until one keeps the rep whole and below ``least``: a fleet's worker pays this once per robot."""
+    ranked = []
     for f in candidates:
         pose = keypoints[f]
         s = body_scale(pose, reference.expected[0], params)
-        trial = align(reference, keypoints, pose, times, s)
-        cost = float(np.mean(trial.cost[rows]))
-        if len(trial.reps) == 1 and cost < least:
-            best, best_scale, best_alignment, least = int(f), s, trial, cost
-    return best, best_scale, best_alignment
+        near = align(reference, keypoints, pose, times, s, around=around, window_steps=ORIGIN_WINDOW_STEPS)
+        cost = float(np.mean(near.cost[rows]))
+        if len(near.reps) == 1 and cost < least:
+            ranked.append((cost, int(f), s))
+    for _, f, s in sorted(ranked):
+        trial = align(reference, keypoints, keypoints[f], times, s)
+        if len(trial.reps) == 1 and float(np.mean(trial.cost[rows])) < least:
+            return f, s, trial
+    return None, scale, None
 
 
 def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
@@ -290,6 +300,7 @@ def rep_origin(rec: Prepared, reference: PhaseReference, scale: float,
     candidates = np.flatnonzero(rec.usable[begin:span.start_frame + 1]) + begin - snippet.start
     kp = rec.keypoints[snippet]
     best, best_scale, _ = origin_search(reference, kp, rec.times[snippet], rows, candidates, scale,
+                                        first.phase[snippet],
                                         float(np.mean(first.cost[span.start_frame:span.end_frame + 1])), params)
     return (rec.standing, scale) if best is None else (kp[best], best_scale)
 

@@ -123,6 +123,25 @@ def test_live_and_offline_tracking_agree_on_reps_and_tempo(model: SubnodeGWR) ->
         assert abs(a.start_frame - b.start_frame) <= 3 and abs(a.end_frame - b.end_frame) <= 3
 
 
+@pytest.mark.parametrize("variant", ["everything", "three_reps", "fps_10"])
+def test_an_alignment_searched_near_another_origins_is_the_whole_one_when_the_path_is_near(
+        model: SubnodeGWR, variant: str) -> None:
+    """The origin search (gwr.scoring.origin_search) ranks candidate origins by their path within a
+    few steps of the standing origin's: with the whole path inside that window it is the same path,
+    reps and costs, and a path the window cannot hold costs +inf (the search rejects it)."""
+    perf = perform(EXPERT, "correct", VARIANTS[variant], seed=5)
+    ref = PhaseReference(model.reference_poses(), model.exercise_fps())
+    whole = align(ref, perf.keypoints, perf.keypoints[0], perf.stamps)
+    near = align(ref, perf.keypoints, perf.keypoints[0], perf.stamps, around=whole.phase, window_steps=8.0)
+    assert np.array_equal(near.phase, whole.phase) and np.array_equal(near.cost, whole.cost)
+    assert [(r.start_frame, r.end_frame, r.tempo) for r in near.reps] == [
+        (r.start_frame, r.end_frame, r.tempo) for r in whole.reps]
+    elsewhere = np.clip(whole.phase + 12.0, 0.0, ref.states[-1])
+    kept = align(ref, perf.keypoints, perf.keypoints[0], perf.stamps, around=elsewhere, window_steps=4.0)
+    outside = np.abs(kept.phase - elsewhere) > 4.0 + 1e-9
+    assert np.all(np.isinf(kept.cost[outside])) and np.all(np.isfinite(kept.cost[~outside]))
+
+
 def test_a_rep_broken_off_half_way_is_not_counted(model: SubnodeGWR) -> None:
     full = perform(EXPERT, "correct", Variant("x", lead_in_s=1.0, tail_s=1.0))
     (start, end) = full.reps[0]
