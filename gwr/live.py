@@ -52,6 +52,7 @@ from gwr.scoring import (
 )
 from gwr.stillness import REFERENCE_FPS, STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
+from gwr.swaps import SwapGuard
 from gwr.verdict import rep_summary
 
 logger = logging.getLogger(__name__)
@@ -87,6 +88,7 @@ class RobotState:
     exercise: str = "squat"
     still: StillnessGate = field(default_factory=StillnessGate)
     filter: OneEuroFilter = field(default_factory=OneEuroFilter)
+    swaps: SwapGuard = field(default_factory=SwapGuard)  # left/right labels the estimator swapped, put back
     selection: Selection | None = None
     followed: Followed | None = None
     tracker: PhaseTracker | None = None
@@ -175,6 +177,7 @@ class RobotState:
         self._wobble_measured = False
         self.still.reset()
         self.filter.reset()
+        self.swaps = SwapGuard()
         self.recent_red.clear()
         self.red_votes[:] = 0
         self.recent_raw.clear()

@@ -156,6 +156,7 @@ class PoseRounds:
             kp[:, 0] *= self.params.width / pose.width
             kp[:, 1] *= self.params.height / pose.height
         kp = drop_unreliable(kp, self.params.min_confidence)  # the estimator's guesses: missing
+        kp = st.swaps.update(kp, pose.stamp)  # left and right it swapped for a frame or a few: put back
         is_usable = usable(kp)
         if is_usable:
             st.last_seen, st.lost = arrival, False

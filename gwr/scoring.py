@@ -40,6 +40,7 @@ from gwr.phase import Alignment, PhaseReference, align, interpolate
 from gwr.poses import drop_unreliable
 from gwr.positioning import usable_mask
 from gwr.stillness import STILL_FRAMES, still_mask, still_windows, window_speeds
+from gwr.swaps import unswap_sequence
 from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
 
 if TYPE_CHECKING:
@@ -191,6 +192,9 @@ def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: s
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"{name}: frame rate {fps!r} must be a number > 0")
     t = frame_times(stamps, len(X), fps)
+    X, swapped = unswap_sequence(X, t)
+    if swapped:
+        logger.info("%s: left and right put back where the pose estimator swapped them, in %d frames", name, swapped)
     ok = usable_mask(X)
     if not ok.any():
         raise ValueError(f"{name}: no frame with a person in it")

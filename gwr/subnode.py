@@ -27,6 +27,7 @@ from gwr.scoring import (
     sized,
 )
 from gwr.stillness import STILL_FRAMES
+from gwr.swaps import unswap_sequence
 
 logger = logging.getLogger(__name__)
 
@@ -243,13 +244,15 @@ class SubnodeGWR(GrowingNetwork):
         logger.info("room made for %d more nodes: max_nodes %d -> %d", free, cap, need)
 
     def _prepared(self, X: Any, fps: float) -> np.ndarray:
-        """The expert's recording as training poses: unreliable joints dropped and gaps filled, the
+        """The expert's recording as training poses: unreliable joints dropped, left and right put back
+        where the estimator swapped them (:mod:`gwr.swaps`) and gaps filled, the
         estimator's wobble smoothed out (zero phase, :func:`gwr.filters.smooth_sequence`), so the
         trajectory holds the movement and not the noise of one recording."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim == 3 and X.shape[-1] == 3:
             floor = self._resolved_params().min_confidence
-            return smooth_sequence(fill_missing(drop_unreliable(X, floor)), fps=fps)[..., :2]
+            X, _ = unswap_sequence(drop_unreliable(X, floor), np.arange(len(X)) / fps)
+            return smooth_sequence(fill_missing(X), fps=fps)[..., :2]
         return X
 
     def _store_exercise(self, exercise: str, fps: float) -> None:
