@@ -248,6 +248,24 @@ def spurious_joints(keypoints: np.ndarray, share: float, n_joints: int, seed: in
     return kp
 
 
+def swapped_sides(keypoints: np.ndarray, share: float, groups: tuple[str, ...],
+                  seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A DERIVED recording as a pose estimator now and then gives it: the left and right joints of
+    ``groups`` (of :data:`gwr.swaps.SWAP_GROUPS`) exchanged in bursts of 1-3 frames covering
+    ``share`` of the frames; and which frames (n,). The clips' own estimator output has none."""
+    from gwr.swaps import SWAP_GROUPS
+    rng = np.random.default_rng(seed)
+    hit = np.zeros(len(keypoints), bool)
+    while hit.mean() < share:
+        start = int(rng.integers(0, len(keypoints)))
+        hit[start:start + int(rng.integers(1, 4))] = True
+    out = np.array(keypoints, dtype=np.float64)
+    for name in (n for g in groups for n in SWAP_GROUPS[g]):
+        left, right = JOINTS.index("L" + name), JOINTS.index("R" + name)
+        out[hit, left], out[hit, right] = keypoints[hit, right], keypoints[hit, left]
+    return out, hit
+
+
 # ------------------------------------------------------------------ DERIVED side lean and mirror
 def side_lean(keypoints: np.ndarray, bottom_deg: float, *, standing: np.ndarray | None = None) -> np.ndarray:
     """A DERIVED lean to one side: the upper body (as :func:`forward_lean` moves it) rolled rigidly

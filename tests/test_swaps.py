@@ -13,30 +13,15 @@ from gwr.body25 import INDEX, JOINTS
 from gwr.swaps import MAX_SWAP_S, SWAP_GROUPS, SwapGuard, unswap_sequence
 from sim.dataset import AVATAR_IDS, EXECUTIONS, VIEWS, generate
 from tests import real_targets
-from tests.real_data import clip_names, load
+from tests.real_data import clip_names, load, swapped_sides
 from tests.real_targets import LEAD_IN, MAX_FLAGGED, feedback
 from tests.test_real_live import live_reps
 
 FPS = 30.0
 
 
-def swapped(keypoints: np.ndarray, share: float, groups: tuple[str, ...], seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``keypoints`` with the left and right joints of ``groups`` exchanged in bursts of 1-3 frames
-    covering ``share`` of the frames; and which frames (n,)."""
-    rng = np.random.default_rng(seed)
-    hit = np.zeros(len(keypoints), bool)
-    while hit.mean() < share:
-        start = int(rng.integers(0, len(keypoints)))
-        hit[start:start + int(rng.integers(1, 4))] = True
-    out = keypoints.copy()
-    for name in (n for g in groups for n in SWAP_GROUPS[g]):
-        left, right = INDEX["L" + name], INDEX["R" + name]
-        out[hit, left], out[hit, right] = keypoints[hit, right], keypoints[hit, left]
-    return out, hit
-
-
 @pytest.mark.parametrize("name", clip_names())
-def test_no_real_recording_and_no_simulated_one_has_a_frame_swapped(name: str) -> None:
+def test_no_real_recording_has_a_frame_swapped(name: str) -> None:
     clip = load(name)
     fixed, n = unswap_sequence(clip.keypoints, np.arange(len(clip.keypoints)) / FPS)
     assert n == 0 and np.array_equal(fixed, clip.keypoints)
@@ -58,7 +43,7 @@ def test_swapped_bursts_are_put_back_at_any_pose_rate(step: int) -> None:
     for name in clip_names():
         kp = load(name).keypoints[::step]
         for seed, groups in enumerate((("legs",), ("legs", "hips"), ("arms", "shoulders", "face"))):
-            attempt, hit = swapped(kp, 0.1, groups, seed=seed)
+            attempt, hit = swapped_sides(kp, 0.1, groups, seed=seed)
             fixed, _ = unswap_sequence(attempt, np.arange(len(kp)) * step / FPS)
             same = np.all(fixed == kp, axis=(1, 2))
             wrong += int(np.sum(~same))
@@ -72,7 +57,7 @@ def test_a_labelling_kept_longer_than_max_swap_s_is_the_persons() -> None:
     """From frame 60 on the legs keep the other labels (the person turned, or the estimator's
     labels changed for good): swapped back for at most MAX_SWAP_S, then given as seen."""
     kp = load("cdc_half_squat_home").keypoints[:200]
-    attempt, _ = swapped(kp, 0.0, ("legs",))
+    attempt = kp.copy()
     for name in SWAP_GROUPS["legs"]:
         left, right = INDEX["L" + name], INDEX["R" + name]
         attempt[60:, left], attempt[60:, right] = kp[60:, right], kp[60:, left]
@@ -103,7 +88,7 @@ def test_coach_feedback_on_a_real_persons_own_rep_with_swapped_frames_flags_noth
     """Before the guard: 10-13 joints on each clip with the legs swapped in 10 % of the frames."""
     for name in ("cdc_half_squat_home", "fitnessscape_back_squat_gym", "uiprmd_deep_squat_s02"):
         clip = load(name)
-        attempt, _ = swapped(clip.rep_keypoints(1, lead_in=LEAD_IN), 0.1, ("legs", "arms"), seed=2)
+        attempt, _ = swapped_sides(clip.rep_keypoints(1, lead_in=LEAD_IN), 0.1, ("legs", "arms"), seed=2)
         result = feedback(clip.rep_keypoints(1), attempt)
         assert len(result["flagged"]) <= MAX_FLAGGED and len(result["reps"]) == 1, real_targets._rep_summary(result)
 
@@ -116,7 +101,7 @@ def test_the_live_service_gives_a_rep_with_swapped_frames_the_clean_reps_verdict
         clip = load(name)
         model = train_model(clip.rep_keypoints(1), GWRParams())
         clean = clip.rep_keypoints(1, lead_in=LEAD_IN, tail=10)
-        attempt, _ = swapped(clean, 0.1, ("legs", "arms"), seed=1)
+        attempt, _ = swapped_sides(clean, 0.1, ("legs", "arms"), seed=1)
         (got,), (want,) = live_reps(model, attempt), live_reps(model, clean)
         assert got["flagged"] == want["flagged"] == [] and got["tempo"] == pytest.approx(want["tempo"], abs=0.01)
 
@@ -126,7 +111,7 @@ def test_a_reference_recorded_with_swapped_frames_trains_the_clean_trajectory() 
     from gwr.params import GWRParams
     clip = load("uiprmd_deep_squat_s02")
     rep = clip.rep_keypoints(1)
-    dirty, _ = swapped(rep, 0.15, ("legs", "arms"), seed=3)
+    dirty, _ = swapped_sides(rep, 0.15, ("legs", "arms"), seed=3)
     clean_traj = train_model(rep, GWRParams()).reference_poses()
     dirty_traj = train_model(dirty, GWRParams()).reference_poses()
     assert clean_traj.shape == dirty_traj.shape
