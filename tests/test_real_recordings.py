@@ -128,7 +128,13 @@ def test_the_keypoints_are_the_ones_made_from_the_shipped_markers(name: str) -> 
     made = uiprmd.build(clip.directory)
     assert made.shape == clip.keypoints.shape
     assert np.abs(made - clip.keypoints).max() < 1e-9
-    assert clip.fps == uiprmd.FPS and (clip.keypoints[..., 2] == 1).all()
+    assert clip.fps == uiprmd.FPS
+    seen = clip.keypoints[..., 2] == 1  # confidence 1 in the frame; 0, 0, 0 where a joint leaves it
+    assert (seen | (clip.keypoints == 0).all(axis=-1)).all()
+    # only subject 5's raised hands leave the frame (above its top edge, standing), in a few frames
+    out = {JOINTS[j] for j in np.nonzero(~seen)[1]}
+    assert out <= ({"LWrist", "RWrist"} if name.startswith("uiprmd_deep_squat_s05") else set())
+    assert (~seen).any(axis=1).mean() < 0.5
 
 
 def test_consecutive_marker_files_join_without_a_gap() -> None:
