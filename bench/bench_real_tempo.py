@@ -55,7 +55,13 @@ def _line(r: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     return clip_rows.run(__doc__, RESULTS, lambda: [measure(name, rep, tail) for name in clip_names()
                                                     for rep in (1, 2) if rep <= len(load(name).reps)
-                                                    for tail in (0, 10)], _line, argv)
+                                                    for tail in (0, 10) if _has_tail(name, rep, tail)], _line, argv)
+
+
+def _has_tail(name: str, rep: int, tail: int) -> bool:
+    """The recording holds ``tail`` frames after the rep (one UI-PRMD clip stops 9 frames after its last)."""
+    clip = load(name)
+    return clip.rep(rep).end + tail < len(clip.keypoints)
 
 
 if __name__ == "__main__":
