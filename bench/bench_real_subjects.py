@@ -10,7 +10,10 @@ frame, as the command reads them) scores, with the subject's rep 1 as the refere
   frames): reported faster (``too_fast`` or tempo >= 1.3);
 - (d) the whole recording: 3 reps found, and 2 once rep 1 (the reference) is cut off;
 - (e) each rep of the subject's "incorrect" set (10 standing frames before and up to 10 after), when the
-  clip is there: the torso or the hips flagged.
+  clip is there: the torso or the hips flagged;
+- (f) rep 1 turned back at 30-90 % of its depth (DERIVED: ``tests.real_data.turned_back``, the
+  person's own poses down to that depth and back up the same way): reps found and joints flagged
+  at each share. Wanted: at half the depth, a rep with the hips flagged (a squat not deep enough).
 
 Prints a table and one line per target (how many subjects meet it); JSON in
 ``bench/results/real_subjects.json``.
@@ -28,14 +31,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from adapters.coach_frame import fit_keypoints  # noqa: E402
 from controller.commands.feedback import score_performance  # noqa: E402
 from gwr.params import GWRParams  # noqa: E402
-from tests.real_data import clip_names, every_other_frame, load  # noqa: E402
+from tests.real_data import clip_names, every_other_frame, load, turned_back  # noqa: E402
 from tests.real_targets import FASTER_TEMPO, LEAD_IN, MAX_FLAGGED, TORSO_OR_HIPS  # noqa: E402
 
 import clip_rows  # noqa: E402  (bench/, beside this script)
 
 RESULTS = Path(__file__).parent / "results" / "real_subjects.json"
 PREFIX = "uiprmd_deep_squat_s"
-TARGETS = ("a_own_rep", "b_next_reps", "c_twice_as_fast", "d_reps_counted", "e_incorrect_flags_torso_or_hips")
+TARGETS = ("a_own_rep", "b_next_reps", "c_twice_as_fast", "d_reps_counted", "e_incorrect_flags_torso_or_hips",
+           "f_turned_back")
+SHARES = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+HIPS = ("MidHip", "RHip", "LHip")
 
 
 def subjects() -> list[str]:
@@ -94,17 +100,23 @@ def measure(name: str) -> dict[str, Any]:
         row["e_ok"] = all(v["torso_or_hips"] for v in row["e_incorrect_flags_torso_or_hips"].values())
     else:
         row["e_incorrect_flags_torso_or_hips"], row["e_ok"] = None, None
-    row["ok"] = bool(row["a_ok"] and row["b_ok"] and row["c_ok"] and row["d_ok"] and row["e_ok"] is not False)
+    turned = {f"{share:g}": feedback(reference, turned_back(rep1, share, LEAD_IN)) for share in SHARES}
+    row["f_turned_back"] = {k: {"reps": len(v["reps"]), "flagged": len(v["flagged"]),
+                                "hips": [j for j in HIPS if j in v["flagged"]]} for k, v in turned.items()}
+    half = row["f_turned_back"]["0.5"]
+    row["f_ok"] = half["reps"] == 1 and bool(half["hips"])
+    row["ok"] = bool(row["a_ok"] and row["b_ok"] and row["c_ok"] and row["d_ok"] and row["e_ok"] is not False
+                     and row["f_ok"])
     return row
 
 
 def _line(r: dict[str, Any]) -> str:
-    a, b, c, d, e = (r[t] for t in TARGETS)
+    a, b, c, d, e, f = (r[t] for t in TARGETS)
     nxt = " ".join(f"{len(v['flagged'])}j/{v['tempo']}{'!' if v['too_fast'] else ''}" for v in b.values())
     inc = "-" if e is None else " ".join(f"{v['flagged']}j{'+' if v['torso_or_hips'] else '-'}" for v in e.values())
     return (f"s{r['subject'][1:]:<3} (a) {len(a['flagged'])}j tempo {a['tempo']}  (b) {nxt}  "
             f"(c) tempo {c['tempo']} too_fast {c['too_fast']}  (d) {len(d['whole'])}/{len(d['after_rep_1'])} reps  "
-            f"(e) {inc}")
+            f"(e) {inc}  (f) " + " ".join(f"{k}:{v['reps']}r/{v['flagged']}j" for k, v in f.items()))
 
 
 def _summary(rows: list[dict[str, Any]]) -> None:
@@ -112,7 +124,8 @@ def _summary(rows: list[dict[str, Any]]) -> None:
                       ("b", "reps 2 and 3 against rep 1 flag <= 1 joint, not too fast"),
                       ("c", "rep 1 twice as fast reported faster"),
                       ("d", "3 reps counted, 2 after the reference"),
-                      ("e", "every incorrect rep flags the torso or the hips")):
+                      ("e", "every incorrect rep flags the torso or the hips"),
+                      ("f", "rep 1 turned back at half its depth: a rep, the hips flagged")):
         had = [r for r in rows if r[f"{key}_ok"] is not None]
         print(f"({key}) {what}: {sum(bool(r[f'{key}_ok']) for r in had)} of {len(had)} subjects")
 

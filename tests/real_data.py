@@ -10,8 +10,9 @@ Use::
     clip.reps[0].start, clip.reps[0].end   # an inclusive frame range, standing to standing
     clip.rep_keypoints(2, lead_in=10)      # rep 2 with the 10 standing frames before it
 
-Two DERIVED performances stand in for what no clip shows: :func:`every_other_frame` (a faster
-rep) and :func:`forward_lean` (a rep with a forward lean); whatever uses them says so.
+DERIVED performances stand in for what no clip shows: :func:`every_other_frame` (a faster
+rep), :func:`forward_lean` (a rep with a forward lean), :func:`turned_back` (a shallower rep) and
+others below; whatever uses them says so.
 """
 from __future__ import annotations
 
@@ -226,6 +227,19 @@ def faster(keypoints: np.ndarray, factor: float) -> np.ndarray:
     out = (1.0 - w) * kp[lo] + w * kp[hi]
     out[(kp[lo, :, 2] <= 0) | ((w[..., 0] > 0) & (kp[hi, :, 2] <= 0))] = 0.0
     return out
+
+
+def turned_back(keypoints: np.ndarray, share: float, lead_in: int) -> np.ndarray:
+    """A DERIVED shallower squat: a rep (n, 25, 3) after ``lead_in`` standing frames, followed down
+    only until the mid hip has dropped ``share`` of the rep's deepest, then back up through the
+    same poses in reverse, and the standing frames again. Every pose is the person's own; only
+    the turning point is made up (a real shallow squat is not always the way down reversed)."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    standing = np.median(kp[:lead_in], axis=0)
+    depth = squat_depth(kp, standing)
+    bottom = int(np.argmax(depth))
+    turn = lead_in + int(np.flatnonzero(depth[lead_in:bottom + 1] >= share)[0])
+    return np.concatenate([kp[:turn + 1], kp[lead_in:turn][::-1], kp[:lead_in]])
 
 
 # ------------------------------------------------------------------ DERIVED spurious joints

@@ -22,7 +22,9 @@ Targets (from the issues), and the clips they use:
   reference; in the trunk-plane projection (default) and the flat one (``cos θ`` only, the least
   visible), with the smallest lean that flags the torso found by a sweep.
 
-The UI-PRMD motion-capture clips (keypoints of a frontal virtual camera, no video) add: the own-rep
+Subjects 4-10 of UI-PRMD (``MOCAP_NEW``, added after the figures on subjects 1-3 were set) add the
+own-rep, next-rep and 3-rep checks on seven more people (``bench/bench_real_subjects.py`` measures
+every target on all ten). The UI-PRMD motion-capture clips (keypoints of a frontal virtual camera, no video) add: the own-rep
 and next-rep checks on two more people; a recording with three complete reps counted (3 reps,
 and 2 once rep 1, the reference, is cut off); a forward lean (two people's "incorrect" squats,
 which also bring the knees in and lower the arms; subject 3's also go less deep) against their
@@ -52,6 +54,7 @@ from tests.real_data import Clip, every_other_frame, load, write
 HOME, GYM, GYM_1REP = "cdc_half_squat_home", "fitnessscape_back_squat_gym", "fitnessscape_back_squat_gym_1rep"
 MOCAP_S01, MOCAP_S02, MOCAP_S03 = "uiprmd_deep_squat_s01", "uiprmd_deep_squat_s02", "uiprmd_deep_squat_s03"
 MOCAP_SUBJECTS = (MOCAP_S01, MOCAP_S02, MOCAP_S03)
+MOCAP_NEW = tuple(f"uiprmd_deep_squat_s{n:02d}" for n in range(4, 11))  # added later, not tuned on
 MOCAP_LEAN = {MOCAP_S02: "uiprmd_deep_squat_s02_incorrect", MOCAP_S03: "uiprmd_deep_squat_s03_incorrect"}
 TORSO_OR_HIPS = ("Neck", "RShoulder", "LShoulder", "MidHip", "RHip", "LHip")
 LEAD_IN = 10
@@ -370,6 +373,8 @@ TARGETS: tuple[Callable[[], Result], ...] = (
     *(lambda c=c: check_own_rep_after_lead_in(c) for c in (MOCAP_S01, MOCAP_S02, MOCAP_S03)),
     *(lambda c=c: check_next_rep_after_lead_in(c) for c in (MOCAP_S01, MOCAP_S02, MOCAP_S03)),
     *(lambda c=c: check_three_rep_recording(c) for c in (MOCAP_S01, MOCAP_S02, MOCAP_S03)),
+    *(lambda c=c, check=check: check(c) for c in MOCAP_NEW
+      for check in (check_own_rep_after_lead_in, check_next_rep_after_lead_in, check_three_rep_recording)),
     *(lambda c=c, t=t: check_forward_lean_mocap(c, t) for c in MOCAP_LEAN for t in (LEAD_IN, 0)),
     *(lambda r=r, s=s, n=n: check_baseline_on_its_own_subnodes(r, s, n)
       for r, s in itertools.permutations(MOCAP_SUBJECTS, 2) for n in (1, 2)),

@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gwr.body25 import JOINTS
 from tests import real_targets
-from tests.real_data import every_other_frame, load
+from tests.real_data import every_other_frame, load, turned_back
 from tests.real_targets import FASTER_TEMPO, LEAD_IN, MAX_FLAGGED, TORSO_OR_HIPS, feedback
 
-NEW_SUBJECTS = [f"uiprmd_deep_squat_s{n:02d}" for n in range(4, 11)]
+NEW_SUBJECTS = list(real_targets.MOCAP_NEW)
 
 
 def _id(name: str) -> str:
@@ -86,3 +87,26 @@ def test_a_new_subjects_incorrect_squat_flags_the_torso_or_the_hips(name: str, r
     result = feedback(load(name).rep_keypoints(1), bad.rep_keypoints(rep, lead_in=LEAD_IN, tail=tail))
     assert len(result["reps"]) == 1, real_targets._rep_summary(result)
     assert set(TORSO_OR_HIPS) & set(result["flagged"]), result["flagged"]
+
+
+def test_the_derived_shallow_rep_is_the_persons_own_poses_turned_back_at_that_depth() -> None:
+    clip = load(NEW_SUBJECTS[0])
+    rep = clip.rep_keypoints(1, lead_in=LEAD_IN)
+    half = turned_back(rep, 0.5, LEAD_IN)
+    turn = (len(half) - 1) // 2  # the frames: down to the turn, back up, standing again
+    assert np.array_equal(half[:turn + 1], rep[:turn + 1]) and np.array_equal(half[turn + 1:-LEAD_IN], rep[LEAD_IN:turn][::-1])
+    drop = half[:, JOINTS.index("MidHip"), 1] - np.median(rep[:LEAD_IN, JOINTS.index("MidHip"), 1])
+    deepest = rep[:, JOINTS.index("MidHip"), 1].max() - np.median(rep[:LEAD_IN, JOINTS.index("MidHip"), 1])
+    assert 0.5 * deepest <= drop.max() < 0.6 * deepest
+
+
+# A squat that turns back at half the reference's depth (DERIVED: the person's own rep 1 followed
+# down to half its depth and back up) is a broken-off rep on every subject: no rep, nothing flagged,
+# offline and live (bench/bench_real_subjects.py, target f: a rep appears from 60-80 % of the depth).
+@pytest.mark.xfail(strict=True, reason="a squat turned back at half depth is a broken-off rep: no feedback")
+@pytest.mark.parametrize("name", NEW_SUBJECTS, ids=_id)
+def test_a_squat_turned_back_at_half_depth_is_a_rep_with_the_hips_flagged(name: str) -> None:
+    clip = load(name)
+    result = feedback(clip.rep_keypoints(1), turned_back(clip.rep_keypoints(1, lead_in=LEAD_IN), 0.5, LEAD_IN))
+    assert len(result["reps"]) == 1, real_targets._rep_summary(result)
+    assert {"MidHip", "RHip", "LHip"} & set(result["flagged"]), result["flagged"]
