@@ -261,7 +261,8 @@ class RobotState:
             self.lead.append((raw, update.clock))
 
     def rep_verdict(self, params: GWRParams, tempo: float, thresholds: np.ndarray | None,
-                    smoothed: np.ndarray | None = None, phases: np.ndarray | None = None) -> dict[str, Any]:
+                    smoothed: np.ndarray | None = None, phases: np.ndarray | None = None,
+                    depth: float = 1.0) -> dict[str, Any]:
         """The finished rep's verdict (:func:`gwr.verdict.rep_summary`), its frames placed again.
 
         Live, each frame's phase is the forward filter's, which lags the person by a frame or two
@@ -273,7 +274,9 @@ class RobotState:
         says about a rep depends on neither lag. ``thresholds``: the red thresholds in force when
         its last frame was tracked (a batch tracks a robot's later frames, and may start its next
         rep, before this verdict). ``smoothed``, ``phases``: the rep's frames smoothed and placed
-        already (:func:`rep_verdicts`).
+        already (:func:`rep_verdicts`). A rep turned back short of the bottom (``depth`` < 1) is
+        judged where its frames would be had the person gone all the way
+        (:meth:`gwr.phase.PhaseReference.deepened`), as offline.
         """
         clock = self.rep_clock()
         followed = self.followed
@@ -281,7 +284,9 @@ class RobotState:
             tempo = self.rep_tempo(params, tempo)
             smoothed = smooth_sequence(self.rep_frames(), clock)
         frames = smoothed
-        if phases is None:
+        if depth < 1.0:
+            phases = followed.reference.deepened(frames, self.standing, self.scale)
+        elif phases is None:
             phases = refine(followed.reference, frames, self.standing, clock, self.scale, self.rep_phases())
         errors = frame_errors(frames, followed.expected, phases, params, self.roll, self.scale,
                               tolerance=timing_tolerance(clock, params, followed.reference.fps))
@@ -296,7 +301,7 @@ class RobotState:
                                       round(float(limit[j]), 1)) for j in np.flatnonzero(share > 0.2)})
         stamps = [s for _, _, _, s in self.rep]
         return {"frames": len(frames), "duration_s": round(stamps[-1] - stamps[0], 4),
-                **rep_summary(errors, red, params, tempo)}
+                **rep_summary(errors, red, params, tempo, depth=depth)}
 
     def rep_tempo(self, params: GWRParams, tempo: float) -> float:
         """The finished rep's tempo: the tracker's, but for the first rep along a trajectory whose
@@ -356,7 +361,7 @@ class RobotState:
 
 
 def rep_verdicts(states: list[RobotState], params: GWRParams, tempos: list[float],
-                 thresholds: list[np.ndarray | None]) -> list[dict[str, Any]]:
+                 thresholds: list[np.ndarray | None], depths: list[float] | None = None) -> list[dict[str, Any]]:
     """:meth:`RobotState.rep_verdict` of robots whose reps end in one round (distinct robots), their
     frames smoothed and placed again together (:func:`gwr.filters.smooth_sequences`,
     :func:`gwr.refine.refine_many`: each the numbers it gets alone)."""
@@ -365,5 +370,6 @@ def rep_verdicts(states: list[RobotState], params: GWRParams, tempos: list[float
     smoothed = smooth_sequences([st.rep_frames() for st in states], clocks)
     phases = refine_many([st.followed.reference for st in states], smoothed, [st.standing for st in states], clocks,
                          [st.scale for st in states], [st.rep_phases() for st in states])
-    return [st.rep_verdict(params, tempo, thr, frames, at)
-            for st, tempo, thr, frames, at in zip(states, tempos, thresholds, smoothed, phases)]
+    return [st.rep_verdict(params, tempo, thr, frames, at, depth)
+            for st, tempo, thr, frames, at, depth in zip(states, tempos, thresholds, smoothed, phases,
+                                                         depths or [1.0] * len(states))]

@@ -217,6 +217,7 @@ class RepDone:
     too_fast: bool = False
     flagged: tuple[str, ...] = ()
     group_red_share: dict[str, float] = field(default_factory=dict)
+    depth: float = 1.0  # below 1: turned back short of the bottom, the share of the excursion reached
     NAME: ClassVar[str] = "rep_done"
 
     @classmethod
@@ -230,7 +231,7 @@ class RepDone:
                    joints=joints, user=_text(fields.get("user")), exercise=_text(fields.get("exercise")),
                    frames=_count(fields.get("frames")), too_fast=fields.get("too_fast") is True,
                    flagged=tuple(f for f in flagged if isinstance(f, str)) if isinstance(flagged, list) else (),
-                   group_red_share=shares)
+                   group_red_share=shares, depth=_real(fields.get("depth")) or 1.0)
 
     def to_dict(self) -> dict[str, Any]:
         return {"event": self.NAME, "rep": self.rep, "user": self.user, "exercise": self.exercise,
@@ -238,7 +239,7 @@ class RepDone:
                 "joints": {name: {"mean_error_px": j.mean_error_px, "red_fraction": j.red_fraction}
                            for name, j in self.joints.items()},
                 "flagged": list(self.flagged), "group_red_share": dict(self.group_red_share),
-                "dominant_issue": self.dominant_issue}
+                "dominant_issue": self.dominant_issue, "depth": self.depth}
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,7 @@ class PhaseParams:
     close_fraction: float = 0.5
     rest_s: float = 0.3
     max_gap_s: float = 1.0
+    shallow_fraction: float = 0.35
 
     def check(self) -> "PhaseParams":
         if not isinstance(self.substeps, int) or not 1 <= self.substeps <= 16:
@@ -94,6 +95,8 @@ class PhaseParams:
                 raise ValueError(f"{name}={getattr(self, name)!r} must lie in [0, 1)")
         if not 0.0 < self.return_fraction <= self.leave_fraction <= self.close_fraction < 1.0:
             raise ValueError("need 0 < return_fraction <= leave_fraction <= close_fraction < 1")
+        if not 0.0 < self.shallow_fraction <= 1.0:
+            raise ValueError(f"shallow_fraction={self.shallow_fraction!r} must lie in (0, 1]")
         return self
 
 
@@ -160,6 +163,11 @@ class PhaseReference:
         self.return_step = self._crossing(d_end, p.return_fraction, peak, down=False)
         self.close_step = self._crossing(d_end, p.close_fraction, peak, down=False)
         self.duration_s = max(self.finish_step - self.start_step, 1.0) / self.fps
+        # the excursion's share at each state of the way down (never less further down) and of the way
+        # up (never more further up): where a share of it is reached (deepened)
+        self._down = np.maximum.accumulate(d[: peak + 1]) / max(self.excursion_px, 1e-9)
+        self._up = np.minimum.accumulate(d[peak:]) / max(self.excursion_px, 1e-9)
+        self._peak = peak
         self._start_region = np.flatnonzero(self.states <= self.leave_step)
         self._end_region = np.flatnonzero(self.states >= self.return_step)
         # laid out for the kernels (gwr.phase_kernels): the joints of the parts that tell the phase
@@ -178,6 +186,28 @@ class PhaseReference:
         norm = np.linalg.norm(displacement, axis=-1) * seen
         moved = norm @ MEMBERS / np.maximum(seen @ MEMBERS, 1)
         return np.where(seen.any(axis=-1), moved.mean(axis=-1) / self.excursion_px, np.nan)
+
+    def reach(self, phase: float) -> float:
+        """The share of the excursion the trajectory has reached at ``phase`` on its way down (1 from
+        the deepest step on): how deep a rep that turned back there went."""
+        return float(np.interp(phase, self.states[: self._peak + 1], self._down, right=1.0))
+
+    def deepened(self, keypoints: np.ndarray, standing: np.ndarray, scale: float) -> np.ndarray:
+        """The steps (n,) a rep's frames (n, 25, 3) that turned back short of the deepest step
+        (``RepSpan.depth`` < 1) are judged at: each frame where the trajectory is as far along
+        its excursion, on the same way (down, or up after the person's deepest frame), as the
+        frame is along the person's own, their deepest pose taken for the trajectory's. The frames
+        near their bottom are then held against the trajectory's bottom, and what keeps them from
+        it (the knees, the hips) shows red: a half squat reads as one, not as a clean rep."""
+        disp, seen, _ = PartObserver(standing, scale, self.part_range).displacements(
+            np.asarray(keypoints, dtype=np.float64))
+        away = self.departures(disp, seen)
+        deepest = np.nanmax(away, initial=0.0)
+        share = np.nan_to_num(away / deepest if deepest > 0 else np.zeros_like(away))
+        turn = int(np.nanargmax(away)) if np.isfinite(away).any() else len(away) - 1
+        down = np.interp(share, self._down, self.states[: self._peak + 1])
+        up = np.interp(-share, -self._up, self.states[self._peak:])
+        return np.where(np.arange(len(share)) <= turn, down, up)
 
     def _crossing(self, d: np.ndarray, fraction: float, peak: int, *, down: bool) -> float:
         """First state on the way down beyond ``fraction`` of the excursion from the start; on the
@@ -303,7 +333,7 @@ class PhaseTracker:
     def _advance(self, belief: np.ndarray, phase: float) -> PhaseUpdate:
         """Take the new belief and phase; count reps."""
         self._belief, self._spread = belief, None
-        if self.counter.in_rep and phase > self.ref.leave_step:
+        if self.counter.in_rep and not self.counter.back_at_standing(phase):
             phase = max(phase, self.phase)  # never backward within a rep
         self.phase = phase
         c = self.counter
@@ -434,7 +464,14 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
         counter.close(n - 1, float(away[-1]) / deepest if deepest > 0 else math.nan)
     for span in counter.spans:
         in_rep[span.start_frame:span.end_frame + 1] = True
-    return Alignment(phase, counter.spans, in_rep, costs[np.arange(n), path])
+    cost = costs[np.arange(n), path]
+    shallow = [s for s in counter.spans if s.depth < 1.0]
+    if shallow:
+        phase = phase.copy()
+        for span in shallow:
+            rows = slice(span.start_frame, span.end_frame + 1)
+            phase[rows] = ref.deepened(kp[rows], standing, scale)
+    return Alignment(phase, counter.spans, in_rep, cost)
 
 
 def refine(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,

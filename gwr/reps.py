@@ -9,7 +9,10 @@ exactly as the trajectory ends, and the path may hold just short of ``return_ste
 next rep; the rep then ends where the rest began. Its frames are those past ``leave_step``. A
 recording that ends on a rep's way up past ``close_step`` (``close_fraction`` of the excursion
 from the end), or past the deepest point with the person back within ``close_fraction`` of
-their own deepest pose's distance from standing, counts that rep: it was cut as they stood up. Tempo is the expert's time between the two
+their own deepest pose's distance from standing, counts that rep: it was cut as they stood up. A rep
+that turns back before the deepest point, having reached ``shallow_fraction`` of the excursion, and
+comes back to standing is a rep too, not deep enough (``RepSpan.depth``): a half squat gets its
+verdict, where a bow or a fidget does not. Tempo is the expert's time between the two
 ``leave_fraction`` crossings (``duration_s``) over this rep's, crossing times interpolated
 between frames: 1.0 the expert's speed, 2.0 twice as fast.
 """
@@ -33,6 +36,7 @@ class RepSpan:
     start_s: float
     end_s: float
     tempo: float
+    depth: float = 1.0  # turned back short of the deepest step: the share of the excursion it reached
 
 
 class RepCounter:
@@ -48,6 +52,8 @@ class RepCounter:
         self._first_frame = -1
         self._t_start = self._t_finish = math.nan
         self._rest: tuple[float, float, int] | None = None  # (phase, stamp, frame) the phase last moved on
+        self._deepest, self._t_deepest = 0.0, math.nan  # the furthest phase of the rep in progress, reached then
+        self._base = math.inf  # the lowest phase outside reps since the last one: where the person stands
 
     def _cross(self, level: float, phase: float, stamp: float) -> float:
         """Time the phase passed ``level`` between the previous frame and this one."""
@@ -64,12 +70,17 @@ class RepCounter:
         started = finished = aborted = False
         if self._prev is not None and self._prev[0] >= ref.return_step and phase < self._prev[0]:
             self._prev = (0.0, self._prev[1])  # wrapped to the start: the next rep begins from standing
-        if self.in_rep and phase <= ref.leave_step:
+        if not self.in_rep:
+            self._base = min(self._base, phase)
+        if self.in_rep and self.back_at_standing(phase):
             if self._prev is not None and self._prev[0] >= getattr(ref, "peak_step", ref.finish_step):
                 # back at standing from past the bottom: the way up near standing looks like the start
                 finished = self._finish(*self._prev, frame - 1)
+            elif self._prev is not None and ref.reach(self._deepest) >= ref.params.shallow_fraction:
+                # back at standing from part of the way down: a rep, not deep enough
+                finished = self._finish(*self._prev, frame - 1, depth=ref.reach(self._deepest))
             else:
-                self.in_rep, aborted = False, True
+                self.in_rep, aborted, self._base = False, True, math.inf
                 logger.debug("rep broken off at frame %d", frame)
         if not self.in_rep:
             if ref.leave_step < phase < ref.return_step and self._first_frame < 0:
@@ -77,11 +88,13 @@ class RepCounter:
             if phase <= ref.leave_step:
                 self._first_frame = -1
             if ref.start_step <= phase < ref.return_step and (self._prev is None or self._prev[0] < ref.start_step):
-                self.in_rep, started, self._rest = True, True, None
+                self.in_rep, started, self._rest, self._deepest, self._t_deepest = True, True, None, phase, stamp
                 self._t_start = self._cross(ref.start_step, phase, stamp)
                 if self._first_frame < 0:
                     self._first_frame = frame
         if self.in_rep:
+            if phase > self._deepest:
+                self._deepest, self._t_deepest = phase, stamp
             if phase >= ref.finish_step and math.isnan(self._t_finish):
                 self._t_finish = self._cross(ref.finish_step, phase, stamp)
             if phase >= ref.return_step:
@@ -101,17 +114,39 @@ class RepCounter:
             return False
         return self._finish(*self._rest)
 
-    def _finish(self, phase: float, stamp: float, frame: int) -> bool:
-        """Close the rep in progress on ``frame``."""
+    def _finish(self, phase: float, stamp: float, frame: int, depth: float = 1.0) -> bool:
+        """Close the rep in progress on ``frame``; a shallow one (``depth`` < 1) is timed on its way
+        down, against the expert's time over the same steps."""
+        ref = self.ref
         if math.isnan(self._t_finish):
             self._t_finish = stamp
         self.reps += 1
         duration = max(self._t_finish - self._t_start, 1e-6)
-        self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish,
-                                  self.ref.duration_s / duration))
+        tempo = ref.duration_s / duration
+        if depth < 1.0:  # timed on its way down, to its deepest step: the way back up reads late on the path
+            tempo = (self._deepest - ref.start_step) / ref.fps / max(self._t_deepest - self._t_start, 1e-6)
+        self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish, tempo, depth))
         self.in_rep = False
-        self._first_frame, self._t_finish, self._rest = -1, math.nan, None
+        self._first_frame, self._t_finish, self._rest, self._base = -1, math.nan, None, math.inf
         return True
+
+    def back_at_standing(self, phase: float) -> bool:
+        """A rep in progress is over at ``phase``: at or below :attr:`standing_step`, or below
+        ``start_step`` once it went ``shallow_fraction`` of the excursion deep (a standing pose can
+        read a few steps into the trajectory, where its first poses hardly differ from it)."""
+        ref = self.ref
+        return phase <= self.standing_step or (
+            phase < ref.start_step and ref.reach(self._deepest) >= ref.params.shallow_fraction)
+
+    @property
+    def standing_step(self) -> float:
+        """At or below this phase a rep in progress is back at standing: ``leave_step``, or halfway
+        from where the person stood to ``start_step`` when their standing pose reads further along
+        (a trajectory cut in motion, before the live tracker has found its first step)."""
+        ref = self.ref
+        if ref.leave_step < self._base < ref.start_step:
+            return 0.5 * (self._base + ref.start_step)
+        return ref.leave_step
 
     @property
     def first_frame(self) -> int:

@@ -125,7 +125,8 @@ class PoseRounds:
                 done.append(f)
         verdicts = dict(zip(map(id, done), rep_verdicts([f.state for f in done], self.params,
                                                          [f.update.rep.tempo for f in done],
-                                                         [f.thresholds for f in done]))) if done else {}
+                                                         [f.thresholds for f in done],
+                                                         [f.update.rep.depth for f in done]))) if done else {}
         for f in frames:  # events in pose order
             if id(f) in verdicts:
                 self._rep_done(f, verdicts[id(f)])

@@ -366,7 +366,9 @@ in either's reps) is below ``MIRROR_SHARE`` of its mean along the trajectory and
 ``MIRROR_GAIN_PX`` (a fifth of ``d_t,pose``) less. Measured on the real clips, a mirrored rep
 fits the mirror image at 0.01-0.51 of the trajectory's error and 1.2-49 px nearer; on the in-memory
 evaluation (2,401 attempts, the avatars symmetric and facing the camera) none is both (the lowest
-share 0.60, the largest gain 0.93 px among those below 0.75)."""
+share 0.60, the largest gain 0.93 px among those below 0.75). It must also find as many reps: a
+shallow rep is judged against the trajectory's bottom (:meth:`gwr.phase.PhaseReference.deepened`),
+its errors large by design, where the mirror image, finding no rep, has only the path's own."""
 
 
 def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: str | None = None, *,
@@ -398,7 +400,7 @@ def score_performance(model: SubnodeGWR, X: Any, exercise: str = "squat", user: 
         frames = rec.usable
     ours, theirs = (float(np.nanmean(s.errors[frames])) if np.isfinite(s.errors[frames]).any() else np.inf
                     for s in (score, other))
-    if theirs < MIRROR_SHARE * ours and theirs < ours - MIRROR_GAIN_PX:
+    if theirs < MIRROR_SHARE * ours and theirs < ours - MIRROR_GAIN_PX and len(other.reps) >= len(score.reps):
         logger.info("attempt: followed the trajectory's mirror image (mean d_pose %.1f px against %.1f px)",
                     theirs, ours)
         return other
@@ -422,7 +424,7 @@ def _follow(model: SubnodeGWR, rec: Prepared, chosen: Selection, exercise: str, 
     reps = []
     for span in alignment.reps:
         sl = slice(span.start_frame, span.end_frame + 1)
-        summary = rep_summary(errors[sl], red[sl], params, span.tempo, flag_fraction)
+        summary = rep_summary(errors[sl], red[sl], params, span.tempo, flag_fraction, span.depth)
         reps.append(RepScore(span.index, span.start_frame, span.end_frame, span.tempo, summary["too_fast"],
                              summary["flagged"], summary))
     if not reps:

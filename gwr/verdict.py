@@ -40,8 +40,11 @@ def flagged_joints(red: np.ndarray, flag_fraction: float = FLAG_FRACTION) -> np.
     return red.sum(axis=0) >= flag_fraction * max(len(red), 1) if len(red) else np.zeros(len(JOINTS), bool)
 
 
-def dominant_issue(red: np.ndarray, flagged: np.ndarray, fast: bool) -> tuple[str | None, dict[str, float]]:
-    """The dominant issue of a rep (module docstring) and each flagged group's red share."""
+def dominant_issue(red: np.ndarray, flagged: np.ndarray, fast: bool,
+                   shallow: bool = False) -> tuple[str | None, dict[str, float]]:
+    """The dominant issue of a rep (module docstring) and each flagged group's red share; a rep
+    turned back short of the bottom (``shallow``) is the legs' when they are flagged: a deeper squat
+    is theirs to make, whatever else the bottom pose puts off."""
     red = np.asarray(red, dtype=bool).reshape(-1, len(JOINTS))
     n = max(len(red), 1)
     shares = {g: float(red[:, idx].sum()) / (n * len(idx)) for g, idx in _GROUP_INDEX.items() if flagged[idx].any()}
@@ -49,6 +52,8 @@ def dominant_issue(red: np.ndarray, flagged: np.ndarray, fast: bool) -> tuple[st
         return "tempo", shares
     if not shares:
         return None, shares
+    if shallow and "legs" in shares:
+        return "legs", shares
     worst = max(shares.values())
     return next(g for g in ISSUE_GROUPS if g in shares and shares[g] >= ROOT_SHARE * worst), shares
 
@@ -68,8 +73,9 @@ def _joint_means(errors: np.ndarray) -> list[float | None]:
 
 
 def rep_summary(errors: np.ndarray, red: np.ndarray, params: GWRParams, tempo: float,
-                flag_fraction: float = FLAG_FRACTION) -> dict[str, Any]:
-    """Per-joint summary and verdict of one rep from its errors and red joints (n_frames, 25)."""
+                flag_fraction: float = FLAG_FRACTION, depth: float = 1.0) -> dict[str, Any]:
+    """Per-joint summary and verdict of one rep from its errors and red joints (n_frames, 25);
+    ``depth`` below 1 for a rep turned back short of the bottom (:class:`gwr.reps.RepSpan`)."""
     errors = np.asarray(errors, dtype=np.float64).reshape(-1, len(JOINTS))
     red = np.asarray(red, dtype=bool).reshape(-1, len(JOINTS))
     n = max(len(errors), 1)
@@ -78,7 +84,8 @@ def rep_summary(errors: np.ndarray, red: np.ndarray, params: GWRParams, tempo: f
     fast = too_fast(tempo, params)
     joints = {name: {"mean_error_px": None if mean is None else round(mean, 3), "red_fraction": round(share, 4)}
               for name, mean, share in zip(JOINTS, _joint_means(errors), red_fraction.tolist())}
-    dominant, shares = dominant_issue(red, flagged, fast)
+    dominant, shares = dominant_issue(red, flagged, fast, shallow=depth < 1.0)
     return {"tempo": round(float(tempo), 4), "too_fast": fast, "joints": joints,
             "flagged": [JOINTS[j] for j in np.flatnonzero(flagged)],
-            "group_red_share": {g: round(v, 4) for g, v in shares.items()}, "dominant_issue": dominant}
+            "group_red_share": {g: round(v, 4) for g, v in shares.items()}, "dominant_issue": dominant,
+            "depth": round(float(depth), 3)}

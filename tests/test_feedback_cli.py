@@ -78,8 +78,8 @@ def test_the_json_has_the_issues_schema(folders, tmp_path: Path) -> None:
         assert 0.0 <= summary["red_fraction"] <= 1.0 and isinstance(summary["flagged"], bool)
     assert isinstance(result["flagged"], list) and all(n in JOINTS for n in result["flagged"])
     [rep] = result["reps"]
-    assert set(rep) == {"index", "start_frame", "end_frame", "tempo", "too_fast", "flagged", "dominant_issue"}
-    assert rep["index"] == 1 and 0 < rep["start_frame"] < rep["end_frame"] < 100
+    assert set(rep) == {"index", "start_frame", "end_frame", "tempo", "too_fast", "flagged", "dominant_issue", "depth"}
+    assert rep["index"] == 1 and 0 < rep["start_frame"] < rep["end_frame"] < 100 and rep["depth"] == 1.0
     assert rep["tempo"] == pytest.approx(1.0, abs=0.05) and rep["too_fast"] is False
     assert rep["flagged"] == result["flagged"]
     cl = result["continual_learning"]

@@ -151,6 +151,38 @@ def test_a_rep_broken_off_half_way_is_not_counted(model: SubnodeGWR) -> None:
     assert score.reps == [] and score.flagged == []
 
 
+@pytest.mark.parametrize("share", [0.45, 0.6])
+def test_a_squat_turned_back_part_of_the_way_down_is_a_rep_not_deep_enough(model: SubnodeGWR, share: float) -> None:
+    """Down ``share`` of the hips' drop and back up the same way: one rep, its depth below 1, the
+    legs flagged and its dominant issue, at about the expert's tempo; live the same rep, whose
+    verdict holds the frames against the trajectory's bottom too (before: a rep broken off,
+    nothing said)."""
+    from tests.real_data import squat_depth
+    full = perform(EXPERT, "correct", Variant("x", lead_in_s=1.0, tail_s=1.0))
+    depth = squat_depth(full.keypoints, full.keypoints[0])
+    turn = int(np.flatnonzero(depth >= share * depth.max())[0])
+    kp = np.concatenate((full.keypoints[:turn + 1], full.keypoints[:turn][::-1], full.keypoints[:30]))
+    stamps = np.arange(len(kp)) / 30.0
+    score = model.score(kp, stamps=stamps)
+    (rep,) = score.reps
+    assert rep.summary["depth"] < 1.0 and rep.summary["dominant_issue"] == "legs"
+    assert {"RKnee", "LKnee"} & set(rep.flagged) and not rep.too_fast
+    assert rep.tempo == pytest.approx(1.0, abs=0.3)
+    ref = PhaseReference(model.reference_poses(), model.exercise_fps())
+    tracker = PhaseTracker(ref, kp[0])
+    live = [u.rep for u in (tracker.update(k, float(t)) for k, t in zip(kp, stamps)) if u.finished]
+    assert len(live) == 1 and live[0].depth < 1.0
+
+
+def test_a_bend_of_a_fifth_of_the_way_is_no_rep(model: SubnodeGWR) -> None:
+    from tests.real_data import squat_depth
+    full = perform(EXPERT, "correct", Variant("x", lead_in_s=1.0, tail_s=1.0))
+    depth = squat_depth(full.keypoints, full.keypoints[0])
+    turn = int(np.flatnonzero(depth >= 0.2 * depth.max())[0])
+    kp = np.concatenate((full.keypoints[:turn + 1], full.keypoints[:turn][::-1], full.keypoints[:30]))
+    assert model.score(kp).reps == []
+
+
 @pytest.mark.parametrize("execution, lean", [("correct", 0.0), ("arms", 0.0), ("legs", 0.0), ("side", 0.0),
                                            ("correct", 30.0)])
 @pytest.mark.parametrize("fps", [30.0, 10.0])

@@ -68,17 +68,14 @@ def test_a_new_subjects_next_rep_flags_at_most_one_joint(name: str) -> None:
 
 
 # An "incorrect" squat that stays shallow (hip drop under half the correct one's) turns back before
-# the trajectory's deepest step: the rep is "broken off", no rep is found and nothing is scored
-# (gwr.scoring: "no complete rep found; nothing is scored as an error"). Known failures, by rep.
-SHALLOW_INCORRECT = {("uiprmd_deep_squat_s07", 1), ("uiprmd_deep_squat_s10", 1)}
+# the trajectory's deepest step: a rep not deep enough (gwr.reps: RepSpan.depth), judged against the
+# trajectory's bottom (subjects 7 and 10's rep 1; before, "no complete rep found" and nothing scored).
 # Subject 8's incorrect rep 1 differs least from their correct squats (as deep, the same lean; the
 # knees 1.08 against 1.28 ankle widths apart): 2 arm joints flagged, not the torso; left out.
 INCORRECT_REPS = [(n, r) for n in NEW_SUBJECTS for r in (1, 2) if (n, r) != ("uiprmd_deep_squat_s08", 1)]
 
 
-@pytest.mark.parametrize("name,rep", [pytest.param(n, r, marks=pytest.mark.xfail(
-    (n, r) in SHALLOW_INCORRECT, strict=True, reason="a shallow squat is a broken-off rep: nothing scored"))
-    for n, r in INCORRECT_REPS], ids=[f"{_id(n)} incorrect rep {r}" for n, r in INCORRECT_REPS])
+@pytest.mark.parametrize("name,rep", INCORRECT_REPS, ids=[f"{_id(n)} incorrect rep {r}" for n, r in INCORRECT_REPS])
 def test_a_new_subjects_incorrect_squat_flags_the_torso_or_the_hips(name: str, rep: int) -> None:
     """The subject's "incorrect" rep (10 standing frames before, up to 10 after) against their
     correct rep 1: one rep, and the torso or the hips flagged."""
@@ -101,12 +98,35 @@ def test_the_derived_shallow_rep_is_the_persons_own_poses_turned_back_at_that_de
 
 
 # A squat that turns back at half the reference's depth (DERIVED: the person's own rep 1 followed
-# down to half its depth and back up) is a broken-off rep on every subject: no rep, nothing flagged,
-# offline and live (bench/bench_real_subjects.py, target f: a rep appears from 60-80 % of the depth).
-@pytest.mark.xfail(strict=True, reason="a squat turned back at half depth is a broken-off rep: no feedback")
+# down to half its depth and back up) is a rep not deep enough, with the hips flagged: judged against
+# the trajectory's bottom (gwr.phase.PhaseReference.deepened). Before, a broken-off rep: no rep and
+# nothing flagged, offline and live (bench/bench_real_subjects.py, target f).
 @pytest.mark.parametrize("name", NEW_SUBJECTS, ids=_id)
 def test_a_squat_turned_back_at_half_depth_is_a_rep_with_the_hips_flagged(name: str) -> None:
     clip = load(name)
     result = feedback(clip.rep_keypoints(1), turned_back(clip.rep_keypoints(1, lead_in=LEAD_IN), 0.5, LEAD_IN))
     assert len(result["reps"]) == 1, real_targets._rep_summary(result)
     assert {"MidHip", "RHip", "LHip"} & set(result["flagged"]), result["flagged"]
+    (rep,) = result["reps"]
+    assert rep["depth"] < 1.0 and rep["dominant_issue"] == "legs" and rep["too_fast"] is False
+    assert 0.7 <= rep["tempo"] <= 1.15, rep["tempo"]  # its own speed: timed on the way down
+
+
+@pytest.mark.parametrize("name", ["uiprmd_deep_squat_s01", "uiprmd_deep_squat_s07", "cdc_half_squat_home"])
+def test_live_a_half_squat_gets_a_verdict_and_a_fast_one_is_too_fast(name: str) -> None:
+    """The live service: a rep_done not deep enough, the legs its dominant issue (before: no rep_done,
+    Pepper said nothing); the same half squat at twice the speed reads faster (a shallow rep is
+    timed on its few frames down: at 2x, 1.2-1.9, not always past ``too_fast``)."""
+    from controller.commands.train import train_model
+    from gwr.params import GWRParams
+    from tests.test_real_live import live_reps
+    clip = load(name)
+    model = train_model(clip.rep_keypoints(1), GWRParams())
+    half = turned_back(clip.rep_keypoints(1, lead_in=LEAD_IN), 0.5, LEAD_IN)
+    standing = np.repeat(half[-1:], 10, axis=0)
+    (rep,) = live_reps(model, np.concatenate([half, standing]))
+    assert rep["depth"] < 1.0 and rep["dominant_issue"] == "legs" and {"MidHip", "RHip", "LHip"} & set(rep["flagged"])
+    assert 0.7 <= rep["tempo"] <= 1.15 and rep["too_fast"] is False, rep["tempo"]
+    lead, fast = half[:LEAD_IN], every_other_frame(half[LEAD_IN:])
+    (quick,) = live_reps(model, np.concatenate([lead, fast, standing]))
+    assert quick["depth"] < 1.0 and quick["tempo"] >= 1.3 * rep["tempo"], (quick["tempo"], rep["tempo"])

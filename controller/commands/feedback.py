@@ -105,7 +105,8 @@ def to_json(score: SequenceScore, learning: dict[str, Any]) -> dict[str, Any]:
     out = {"frames": frames, "joints": joints, "flagged": score.flagged,
            "reps": [{"index": r.index, "start_frame": r.start_frame, "end_frame": r.end_frame,
                      "tempo": round(r.tempo, 3), "too_fast": r.too_fast, "flagged": r.flagged,
-                     "dominant_issue": r.summary.get("dominant_issue")} for r in score.reps],
+                     "dominant_issue": r.summary.get("dominant_issue"), "depth": r.summary.get("depth", 1.0)}
+                    for r in score.reps],
            "continual_learning": {k: (round(float(v), 3) if k == "first_frame_d_pose_px" else v)
                                   for k, v in learning.items()},
            "scale": round(score.scale, 4), "mirrored": score.mirrored}
@@ -125,7 +126,9 @@ def table(score: SequenceScore, learning: dict[str, Any]) -> str:
         lines.append(NO_REP_NOTE)
     for r in score.reps:
         speed = "too fast" if r.too_fast else "tempo ok"
-        lines.append(f"rep {r.index}: frames {r.start_frame}-{r.end_frame}, tempo {r.tempo:.2f} ({speed}), "
+        depth = r.summary.get("depth", 1.0)
+        shallow = f", not deep enough ({100 * depth:.0f}% of the way down)" if depth < 1.0 else ""
+        lines.append(f"rep {r.index}: frames {r.start_frame}-{r.end_frame}, tempo {r.tempo:.2f} ({speed}){shallow}, "
                      f"flagged: {', '.join(r.flagged) or 'none'}")
     lines.append(f"flagged: {', '.join(score.flagged) or 'none'}")
     if score.mirrored:
