@@ -88,11 +88,16 @@ def pose_bytes(seq: int, kp: np.ndarray) -> bytes:
 class Service:
     """``coach serve`` (or, ``echo=True``, bench/echo.py) in a subprocess, and a plain session connected to it."""
 
-    def __init__(self, model: Path | None, robots: list[str], *, echo: bool = False) -> None:
+    def __init__(self, model: Path | None, robots: list[str], *, echo: bool = False,
+                 tree: Path | None = None, runner: list[str] | None = None) -> None:
+        """``tree``: the source tree whose ``coach serve`` runs (default this one; bench/bench_fleet_ab.py
+        runs a baseline revision's); ``runner``: the command in place of ``python -m controller.cli``
+        (bench/serve_timed.py: the same command, its stages timed)."""
+        cli = runner or [sys.executable, "-m", "controller.cli"]
         command = ([sys.executable, str(HERE / "echo.py"), "--robots", ",".join(robots)] if echo else
-                   [sys.executable, "-m", "controller.cli", "serve", "--model", str(model), "--robots", ",".join(robots)])
+                   [*cli, "serve", "--model", str(model), "--robots", ",".join(robots)])
         self.echo = echo
-        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, text=True,
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, cwd=tree or HERE.parent,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
         line = self.proc.stdout.readline()
         match = re.search(r"on (tcp/127\.0\.0\.1:\d+)", line)
