@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 
 TICK_PERIOD_S = 0.05  # the service's clock: person_lost within 50 ms, positioning at 2.5 Hz
 ROUTER_CHECK_S = 1.0  # how often a client checks that it still reaches a router
+GC_YOUNG = 50_000  # the collector's first threshold while serving (see run)
 ROUTER_RETRY_REPORT = 10  # while it does not, said every this many checks
 
 
@@ -128,6 +129,10 @@ def run(args: argparse.Namespace) -> int:
         # collector's sight, a full collection no longer walks it (it cost a fleet's decode of
         # each pose 3x its own time: 24 us against 7, at 300 robots x 30 fps)
         gc.freeze()
+        # and the young generation collected every GC_YOUNG allocations, not 700: a burst of 1,000
+        # decoded poses is 27,000 containers, walked again by each pass while they lived (on the
+        # fleet's 300 robots x 30 fps the passes cost 32 us a pose, 12% of the service's CPU; 2 now)
+        gc.set_threshold(GC_YOUNG)
         asyncio.run(_serve(service, bus if _is_client(config) else None, early))
         if replica is not None:
             replica.close()  # robots handed over first
