@@ -173,8 +173,8 @@ class PoseRounds:
             self._select(st, pose.seq)
         frame.reps = st.reps
         if st.tracker is None:  # not standing still yet: what it would follow now, no rep tracked
-            chosen = self.model.select(filtered[None], st.exercise, st.user or None) if frame.usable else None
-            frame.expected = chosen.expected if chosen is not None else self.model.reference_poses(st.exercise)
+            frame.expected = (self.model.would_follow(filtered[None], st.exercise, st.user or None) if frame.usable
+                              else self.model.reference_poses(st.exercise))
             return False
         # a snapshot: a later pose of the same batch may see another selection
         frame.expected, frame.user = st.followed.expected, st.selection.user

@@ -306,6 +306,25 @@ class SubnodeGWR(GrowingNetwork):
             out.append((user, self.to_poses(subs.weights)))
         return out
 
+    def _choices(self, exercise: str, user: str | None) -> list[tuple[str | None, np.ndarray]]:
+        """The candidates :meth:`select` chooses among: with ``selection="user"``, a user's own
+        subnodes alone when they have some."""
+        cands = self.candidates(exercise)
+        if self.selection == "user" and user is not None:
+            mine = [c for c in cands if c[0] == user]
+            if mine:
+                cands = mine
+        return cands
+
+    def would_follow(self, poses: Any, exercise: str = "squat", user: str | None = None) -> np.ndarray:
+        """The trajectory (n_steps, 25, 2) :meth:`select` would choose for ``poses``; a choice of
+        one (nobody enrolled, or the user's own subnodes) is made without scoring the poses,
+        since every pose before a person stands still asks it (300 robots starting at once)."""
+        cands = self._choices(exercise, user)
+        if len(cands) == 1:
+            return cands[0][1]
+        return self.select(poses, exercise, user).expected
+
     def select(self, poses: Any, exercise: str = "squat", user: str | None = None, *,
                mirrored: bool = False) -> Selection:
         """Algorithm 2 lines 1-2: choose parent or subnodes from the person's standing frame(s).
@@ -323,11 +342,7 @@ class SubnodeGWR(GrowingNetwork):
             poses = poses[None]
         if poses.shape[-1] == 2:
             poses = np.concatenate((poses, np.ones(poses.shape[:-1] + (1,))), axis=-1)
-        cands = self.candidates(exercise)
-        if self.selection == "user" and user is not None:
-            mine = [c for c in cands if c[0] == user]
-            if mine:
-                cands = mine
+        cands = self._choices(exercise, user)
         if mirrored:
             cands = [(u, mirror_image(c)) for u, c in cands]
         window = 1 if self.selection != "window" else max(1, min(self.selection_window, len(poses)))

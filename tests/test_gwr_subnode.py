@@ -231,6 +231,18 @@ def test_selection_user_follows_the_given_users_own_subnodes(trained: SubnodeGWR
     assert trained.score(attempt, user="u04").selected_user is None  # first_frame ignores it
 
 
+def test_would_follow_is_the_trajectory_select_chooses_scored_or_not() -> None:
+    model = SubnodeGWR(selection="user").fit(squat(EXPERT))
+    X = squat(TALL)[:1]
+    assert np.array_equal(model.would_follow(X), model.reference_poses())  # nobody enrolled: a choice of one
+    model.learn_user("u04", squat(SHORT), force=True)
+    model.learn_user("u03", squat(TALL), force=True)
+    for user in (None, "u04", "u03", "stranger"):  # scored among several; a user's own alone
+        assert np.array_equal(model.would_follow(X, user=user), model.select(X, user=user).expected)
+    assert np.array_equal(model.would_follow(X, user="u04"), model.user_poses("u04"))
+    assert np.array_equal(model.would_follow(X), model.user_poses("u03"))
+
+
 @pytest.mark.parametrize("user", ["", "../evil", ".hidden", "a" * 65, "x/y"])
 def test_user_ids_that_cannot_name_a_file_are_refused(model: SubnodeGWR, user: str) -> None:
     with pytest.raises(ValueError, match="user id"):
