@@ -9,6 +9,13 @@ that a drift of the machine's load hits both alike. Reported per run: poses answ
 reordered, poses per CPU second of the service, its CPU microseconds a pose by thread (``python``:
 every Python thread; the rest is zenoh's runtime), the load average around it; and the mean ratio.
 
+``--together N``: instead, N runs in which both services run at the same time, each offered a
+fleet of its own (other robot ids) from a thread of this process, so that the load of the
+machine's other work, which drifts by 1.5x within minutes on a shared machine, hits both alike.
+
+``--stages baseline this ...``: each service once under bench/serve_timed.py (the CPU of each
+stage of its pose path, the collector's passes, the bursts' and rounds' sizes).
+
 ``--profile``: the service of this tree alone, once, under py-spy (``--gil``: samples of the thread
 holding the GIL, that is of the Python CPU; a measuring tool, not a dependency: ``pip install
 py-spy`` into the venv), its samples summed by function (self and inclusive) and printed.
@@ -24,6 +31,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -65,7 +73,7 @@ def one_run(tree: Path, model: Path, robots: list[str], fps: float, seconds: flo
     sampler = None
     try:
         if spy is not None:
-            sampler = subprocess.Popen([*spy, "--pid", str(service.pid), "--duration", str(round(seconds))],
+            sampler = subprocess.Popen([*spy, "--pid", str(service.proc.pid), "--duration", str(round(seconds))],
                                        stdout=subprocess.DEVNULL)
         result = bench_fleet(service, robots, fps, seconds)
     finally:
@@ -81,6 +89,32 @@ def one_run(tree: Path, model: Path, robots: list[str], fps: float, seconds: flo
         timed["gc_cpu_us_per_pose"] = round(sum(g["cpu_s"] for g in timed["gc"].values()) / n * 1e6, 2)
         result["stages"] = timed
     return result
+
+
+def together(trees: dict[str, Path], model: Path, n_robots: int, fps: float, seconds: float) -> dict[str, Any]:
+    """Both trees' services at the same time, each offered its own fleet of ``n_robots`` robots
+    (``b000``... and ``t000``...) from a thread of this process: a change of the machine's load
+    meanwhile hits both alike. Each service receives the other's poses too and drops them by key
+    before decoding, the same work for both; they start (and their fleets) in ``trees``' order."""
+    load_before = os.getloadavg()
+    prefix = {"baseline": "b", "this": "t"}
+    fleets = {name: [f"{prefix[name]}{i:03d}" for i in range(n_robots)] for name in trees}
+    services = {name: Service(model, fleets[name], tree=tree) for name, tree in trees.items()}
+    out: dict[str, Any] = {}
+    try:
+        def offer(name: str) -> None:
+            out[name] = bench_fleet(services[name], fleets[name], fps, seconds)
+        threads = [threading.Thread(target=offer, args=(name,)) for name in trees]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        codes = {name: s.close() for name, s in services.items()}
+    for name, r in out.items():
+        r.update(load_average_before=load_before, load_average_after=os.getloadavg(), serve_exit_code=codes[name],
+                 python_us_per_pose=r["cpu_us_per_pose_by_thread"].get("python"))
+    return out
 
 
 def print_stages(timed: dict[str, Any]) -> None:
@@ -128,6 +162,8 @@ def main() -> int:
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--pairs", type=int, default=2, help="baseline/this pairs, alternated")
+    parser.add_argument("--together", type=int, default=0, metavar="N",
+                        help="instead: N runs with both services at once, each with its own fleet")
     parser.add_argument("--profile", action="store_true", help="this tree once under py-spy instead")
     parser.add_argument("--stages", nargs="+", choices=("baseline", "this"),
                         help="instead: these trees' services once each under bench/serve_timed.py")
@@ -145,11 +181,28 @@ def main() -> int:
             rev = git("rev-parse", args.baseline)
             result["baseline"] = {"rev": args.baseline, "commit": rev}
             trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": ROOT}
-            for name in args.stages:
-                run = one_run(trees[name], model, robots, args.fps, args.seconds, stages=Path(tmp) / f"{name}.json")
-                result[f"stages_{name}"] = run
+            for k, name in enumerate(args.stages):
+                run = one_run(trees[name], model, robots, args.fps, args.seconds, stages=Path(tmp) / f"{k}.json")
+                result.setdefault(f"stages_{name}", []).append(run)
                 print(f"{name} (stages timed): {summary(run)}")
                 print_stages(run["stages"])
+        elif args.together:
+            rev = git("rev-parse", args.baseline)
+            result["baseline"] = {"rev": args.baseline, "commit": rev}
+            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": ROOT}
+            runs = {"baseline": [], "this": []}
+            for k in range(args.together):  # which starts first alternates
+                order = ("baseline", "this") if k % 2 == 0 else ("this", "baseline")
+                both = together({name: trees[name] for name in order}, model, args.robots, args.fps, args.seconds)
+                for name, r in both.items():
+                    runs[name].append(r)
+                    print(f"{name} (together): {summary(r)}", flush=True)
+            per = {name: [r["poses_per_cpu_s"] for r in rs] for name, rs in runs.items()}
+            result.update(together_runs=runs, poses_per_cpu_s=per,
+                          this_over_baseline_each=[round(t / b, 3) for t, b in zip(per["this"], per["baseline"])],
+                          this_over_baseline=round(sum(per["this"]) / sum(per["baseline"]), 3))
+            print(f"poses per CPU second, together: baseline {per['baseline']}, this {per['this']}: "
+                  f"this/baseline {result['this_over_baseline_each']}")
         elif args.profile:
             spy = shutil.which("py-spy", path=str(Path(sys.executable).parent)) or shutil.which("py-spy")
             if spy is None:

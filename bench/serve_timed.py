@@ -7,8 +7,8 @@ stages, encode, the put) are wrapped in timers of the calling thread's CPU time
 (``time.thread_time``: the zenoh threads' work beside them does not count), inclusive: a stage's
 figure holds the stages it calls. Also counted: the garbage collector's passes (``gc.callbacks``),
 the size of the bursts the subscription hands over and of the rounds the service scores, which
-thread scored them (the subscription's, on arrival, or the worker's), and each Python thread's
-CPU. A wrapper costs about a microsecond a call; a name missing in the tree (another revision)
+thread scored them (the subscription's, on arrival, or the worker's), the events emitted by
+kind, and each Python thread's CPU. A wrapper costs about a microsecond a call; a name missing in the tree (another revision)
 is skipped. Writes the totals to ``--out`` when ``coach serve`` returns.
 """
 from __future__ import annotations
@@ -46,6 +46,7 @@ bursts: Counter = Counter()  # poses a burst handed over by the subscription -> 
 rounds: Counter = Counter()  # robots in a round -> how many rounds
 scored_by: Counter = Counter()  # thread name -> poses scored there
 gc_passes: Counter = Counter()
+events: Counter = Counter()  # events the service emitted, by name (a person lost, a selection, a rep)
 gc_s: Counter = Counter()
 thread_cpu: dict[str, float] = {}
 _gc_start: dict[int, float] = {}
@@ -114,6 +115,12 @@ def install() -> list[str]:
         bursts[len(burst)] += 1
         return on_poses(self, burst)
     service_mod.FeedbackService._on_poses = counted_burst
+    emit = service_mod.FeedbackService._emit
+
+    def counted_event(self: Any, st: Any, event: Any) -> Any:
+        events[getattr(event, "NAME", None) or getattr(event, "event", type(event).__name__)] += 1
+        return emit(self, st, event)
+    service_mod.FeedbackService._emit = counted_event
     init = service_mod.FeedbackService.__init__
 
     def timed_scorer(self: Any, *a: Any, **k: Any) -> None:
@@ -138,7 +145,7 @@ def main() -> int:
               "stages_cpu_s": {k: round(v, 4) for k, v in sorted(totals.items(), key=lambda kv: -kv[1])},
               "calls": dict(calls), "gc": {str(g): {"passes": gc_passes[g], "cpu_s": round(gc_s[g], 4)} for g in sorted(gc_passes)},
               "burst_sizes": dict(sorted(bursts.items())), "round_sizes": dict(sorted(rounds.items())),
-              "poses_scored_by_thread": dict(scored_by), "python_thread_cpu_s": thread_cpu, "skipped": skipped}
+              "poses_scored_by_thread": dict(scored_by), "events": dict(events), "python_thread_cpu_s": thread_cpu, "skipped": skipped}
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, out)
