@@ -36,11 +36,12 @@ from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, 
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.phase_kernels import prepare_many
 from gwr.poses import drop_unreliable
-from gwr.positioning import usable
+from gwr.positioning import usable_mask
 from gwr.rows import round_to, stack_rows
 from gwr.scoring import candidate_phases, unlike_standing
 from gwr.stillness import update_many
 from gwr.subnode import learning_needed
+from gwr.swaps import update_many as swaps_back
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ class PoseRounds:
         feedback needs; the rest waits for :meth:`_after_round`)."""
         checked = fast_poses([p for _, _, p, _ in items])
         parsed = [self._parse(r, p, t, fast) for (_, r, p, t), fast in zip(items, checked)]
-        frames = [f for f in parsed if f is not None]
+        frames = self._frames([a for a in parsed if a is not None])
         live = [f for f in frames if f.mode != "idle" and f.usable]
         if live:
             filtered = filter_many([f.state.filter for f in live], stack_rows([f.raw for f in live]),
@@ -134,9 +135,10 @@ class PoseRounds:
                 self._enroll_frame(f)
 
     def _parse(self, robot: str, payload: Any, arrival: float,
-               fast: tuple[Pose, np.ndarray] | None = None) -> _Frame | None:
+               fast: tuple[Pose, np.ndarray] | None = None) -> tuple[RobotState, Pose, np.ndarray, float] | None:
         """Validate one pose (``fast``: it and its keypoints when plainly valid,
-        :func:`gwr.intake.fast_poses`), scale it to the model's frame; the robot's arrival bookkeeping."""
+        :func:`gwr.intake.fast_poses`), scale it to the model's frame; the robot's arrival
+        bookkeeping. Its robot, the pose, its keypoints (25, 3) and arrival; None: dropped."""
         st = self.robots.get(robot)
         if st is None:  # no longer served here (another replica took it): not ours to answer
             return None
@@ -156,15 +158,25 @@ class PoseRounds:
             kp = kp.copy()
             kp[:, 0] *= self.params.width / pose.width
             kp[:, 1] *= self.params.height / pose.height
-        kp = drop_unreliable(kp, self.params.min_confidence)  # the estimator's guesses: missing
-        kp = st.swaps.update(kp, pose.stamp)  # left and right it swapped for a frame or a few: put back
-        is_usable = usable(kp)
-        if is_usable:
-            st.last_seen, st.lost = arrival, False
-        frame = _Frame(st, pose, kp, raw=kp, mode=st.mode, usable=is_usable)
-        if is_usable:  # in every mode: a control's first poses may stand on them (RobotState.reset)
-            st.recent_raw.append((kp, pose.stamp))
-        return frame
+        return st, pose, kp, arrival
+
+    def _frames(self, arrived: list[tuple[RobotState, Pose, np.ndarray, float]]) -> list[_Frame]:
+        """The round's valid poses (:meth:`_parse`, distinct robots) as frames: the estimator's
+        guesses dropped, the sides it swapped put back and the person's presence judged for all at
+        once (row by row the numbers of one pose alone; these ran per pose, 15-20 us of a fleet's)."""
+        if not arrived:
+            return []
+        kps = drop_unreliable(stack_rows([a[2] for a in arrived]), self.params.min_confidence)  # missing now
+        present = usable_mask(kps).tolist()  # a swap moves joints with their confidences: the same counts
+        kps = swaps_back([a[0].swaps for a in arrived], kps, [a[1].stamp for a in arrived])  # sides put back
+        frames = []
+        for (st, pose, _, arrival), kp, is_usable in zip(arrived, kps, present):
+            if is_usable:
+                st.last_seen, st.lost = arrival, False
+            frames.append(_Frame(st, pose, kp, raw=kp, mode=st.mode, usable=is_usable))
+            if is_usable:  # in every mode: a control's first poses may stand on them (RobotState.reset)
+                st.recent_raw.append((kp, pose.stamp))
+        return frames
 
     def _gate(self, frame: _Frame) -> bool:
         """The selection for a filtered pose past the stillness gate; True when it is to be tracked."""

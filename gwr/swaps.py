@@ -59,10 +59,15 @@ class SwapGuard:
         """``keypoints`` (25, 3) of the frame at ``stamp`` seconds, its swapped groups put back
         (the same array when none is; a copy when one is)."""
         vector = _SIDES @ keypoints[:, :2]  # (pairs, 2) left minus right, in one call: this runs every pose
-        if self._all_seen and keypoints[:, 2].min() > 0:  # the usual pose: every pair seen, now and before
-            if not self._swapping and np.einsum("ij,ij->i", vector, self.last).min() >= 0:
-                self.last = vector  # no pair turned round (a swapped pair's product is < 0): nothing to do
-                return keypoints
+        every = keypoints[:, 2].min() > 0
+        if self._all_seen and every and not self._swapping and np.einsum("ij,ij->i", vector, self.last).min() >= 0:
+            self.last = vector  # the usual pose, every pair seen now and before, none turned round (a
+            return keypoints  # swapped pair's product is < 0): nothing to do
+        return self._turned(keypoints, vector, every, stamp)
+
+    def _turned(self, keypoints: np.ndarray, vector: np.ndarray, every: bool, stamp: float) -> np.ndarray:
+        """:meth:`update` of a pose that is not the usual one (``every``: all its joints seen)."""
+        if self._all_seen and every:
             seen_now = both = np.ones(len(_LEFT), bool)
         else:
             c = keypoints[:, 2]
@@ -93,6 +98,32 @@ class SwapGuard:
         self.seen |= seen_now
         self._all_seen = bool(self.seen.all())
         return kp
+
+
+def update_many(guards: list[SwapGuard], keypoints: np.ndarray, stamps: list[float]) -> list[np.ndarray]:
+    """:meth:`SwapGuard.update` of each guard's frame ``keypoints[i]`` (n, 25, 3) at ``stamps[i]``
+    (distinct guards, one per robot of a round): the usual pose's test worked out for all at once
+    (the same numbers: ``_SIDES @ k`` is ``k[_LEFT] - k[_RIGHT]`` exactly), the others decided one
+    by one. A usual pose's result is its row of ``keypoints``, a view."""
+    if len(guards) == 1:
+        return [guards[0].update(keypoints[0], stamps[0])]
+    vectors = keypoints[:, _LEFT, :2] - keypoints[:, _RIGHT, :2]  # (n, pairs, 2)
+    every = (keypoints[:, :, 2].min(axis=1) > 0).tolist()
+    usual = [g._all_seen and e and not g._swapping for g, e in zip(guards, every)]
+    rows = [i for i, u in enumerate(usual) if u]
+    if rows:
+        lasts = np.array([guards[i].last for i in rows])
+        kept = (np.einsum("nij,nij->ni", vectors[rows], lasts).min(axis=1) >= 0).tolist()
+        for i, k in zip(rows, kept):
+            usual[i] = k
+    out = []
+    for i, g in enumerate(guards):
+        if usual[i]:
+            g.last = vectors[i]
+            out.append(keypoints[i])
+        else:
+            out.append(g._turned(keypoints[i], vectors[i].copy(), every[i], stamps[i]))
+    return out
 
 
 def unswap_sequence(keypoints: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, int]:
