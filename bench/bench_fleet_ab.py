@@ -62,6 +62,11 @@ def export(rev: str, into: Path) -> Path:
     return into
 
 
+def this_tree(rev: str | None, tmp: Path) -> Path:
+    """This tree, or ``rev``'s extracted (``--this``)."""
+    return ROOT if rev is None else export(git("rev-parse", rev), tmp / "this")
+
+
 def one_run(tree: Path, model: Path, robots: list[str], fps: float, seconds: float,
             spy: list[str] | None = None, stages: Path | None = None) -> dict[str, Any]:
     """One fresh service from ``tree`` offered the fleet; ``spy``: a py-spy command line, run on
@@ -158,6 +163,8 @@ def fold(raw: Path, top: int) -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", default="main", help="git revision to compare with (default: main)")
+    parser.add_argument("--this", dest="this_rev", metavar="REV",
+                        help="a revision in place of this tree (two older revisions compared)")
     parser.add_argument("--robots", type=int, default=300)
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--seconds", type=float, default=10.0)
@@ -174,13 +181,14 @@ def main() -> int:
 
     robots = [f"f{i:03d}" for i in range(args.robots)]
     load_before = os.getloadavg()
-    result: dict[str, Any] = {"this": {"commit": git("rev-parse", "HEAD"), "uncommitted": bool(git("status", "--porcelain", *TREE_PARTS))}}
+    result: dict[str, Any] = {"this": {"commit": git("rev-parse", args.this_rev or "HEAD"),
+                                       "uncommitted": args.this_rev is None and bool(git("status", "--porcelain", *TREE_PARTS))}}
     with tempfile.TemporaryDirectory() as tmp:
         model = save_model(train_model(generate("01", "correct"), GWRParams()), Path(tmp) / "model.npz")
         if args.stages:
             rev = git("rev-parse", args.baseline)
             result["baseline"] = {"rev": args.baseline, "commit": rev}
-            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": ROOT}
+            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": this_tree(args.this_rev, Path(tmp))}
             for k, name in enumerate(args.stages):
                 run = one_run(trees[name], model, robots, args.fps, args.seconds, stages=Path(tmp) / f"{k}.json")
                 result.setdefault(f"stages_{name}", []).append(run)
@@ -189,7 +197,7 @@ def main() -> int:
         elif args.together:
             rev = git("rev-parse", args.baseline)
             result["baseline"] = {"rev": args.baseline, "commit": rev}
-            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": ROOT}
+            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": this_tree(args.this_rev, Path(tmp))}
             runs = {"baseline": [], "this": []}
             for k in range(args.together):  # which starts first alternates
                 order = ("baseline", "this") if k % 2 == 0 else ("this", "baseline")
@@ -222,7 +230,7 @@ def main() -> int:
         else:
             rev = git("rev-parse", args.baseline)
             result["baseline"] = {"rev": args.baseline, "commit": rev}
-            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": ROOT}
+            trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": this_tree(args.this_rev, Path(tmp))}
             runs: dict[str, list[dict[str, Any]]] = {"baseline": [], "this": []}
             for k in range(args.pairs):
                 for name in (("baseline", "this") if k % 2 == 0 else ("this", "baseline")):
