@@ -62,6 +62,15 @@ def export(rev: str, into: Path) -> Path:
     return into
 
 
+def train_in(tree: Path, out: Path) -> Path:
+    """The bench's model trained by ``tree``'s own code (an older revision reads its own format)."""
+    code = ("import sys; from pathlib import Path; from controller.commands.train import train_model; "
+            "from gwr.params import GWRParams; from gwr.store import save_model; from sim.dataset import generate; "
+            "save_model(train_model(generate('01', 'correct'), GWRParams()), Path(sys.argv[1]))")
+    subprocess.run([sys.executable, "-c", code, str(out)], cwd=tree, check=True)
+    return out
+
+
 def this_tree(rev: str | None, tmp: Path) -> Path:
     """This tree, or ``rev``'s extracted (``--this``)."""
     return ROOT if rev is None else export(git("rev-parse", rev), tmp / "this")
@@ -198,6 +207,8 @@ def main() -> int:
             rev = git("rev-parse", args.baseline)
             result["baseline"] = {"rev": args.baseline, "commit": rev}
             trees = {"baseline": export(rev, Path(tmp) / "baseline"), "this": this_tree(args.this_rev, Path(tmp))}
+            if args.this_rev is not None:  # two older revisions: the model in their format
+                model = train_in(trees["baseline"], Path(tmp) / "model_baseline.npz")
             runs = {"baseline": [], "this": []}
             for k in range(args.together):  # which starts first alternates
                 order = ("baseline", "this") if k % 2 == 0 else ("this", "baseline")

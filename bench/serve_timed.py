@@ -33,6 +33,7 @@ STAGES = {  # module: {attribute path: label}
     "gwr.handoff": {"Handoff.submit_poses": "hand-off"},
     "gwr.rounds": {"PoseRounds._rounds": "split into rounds", "PoseRounds._parse_round": "parse round",
                    "fast_poses": "validation (fast_poses)", "PoseRounds._parse": "parse (per pose)",
+                   "PoseRounds._frames": "frames (unreliable joints, sides, presence)",
                    "filter_many": "1-euro filter", "update_many": "stillness gate", "PoseRounds._gate": "gate",
                    "PoseRounds._select": "selection", "track_many": "phase tracker",
                    "PoseRounds._publish_feedback": "publish feedback", "PoseRounds._debounced": "debounce",
