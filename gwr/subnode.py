@@ -307,8 +307,7 @@ class SubnodeGWR(GrowingNetwork):
         return out
 
     def _choices(self, exercise: str, user: str | None) -> list[tuple[str | None, np.ndarray]]:
-        """The candidates :meth:`select` chooses among: with ``selection="user"``, a user's own
-        subnodes alone when they have some."""
+        """The candidates :meth:`select` chooses among (``selection="user"``: a user's own alone)."""
         cands = self.candidates(exercise)
         if self.selection == "user" and user is not None:
             mine = [c for c in cands if c[0] == user]
@@ -317,9 +316,8 @@ class SubnodeGWR(GrowingNetwork):
         return cands
 
     def would_follow(self, poses: Any, exercise: str = "squat", user: str | None = None) -> np.ndarray:
-        """The trajectory (n_steps, 25, 2) :meth:`select` would choose for ``poses``; a choice of
-        one (nobody enrolled, or the user's own subnodes) is made without scoring the poses,
-        since every pose before a person stands still asks it (300 robots starting at once)."""
+        """The trajectory (n_steps, 25, 2) :meth:`select` would choose for ``poses``; a choice of one
+        taken unscored (every pose before a person stands still asks it: 300 robots starting at once)."""
         cands = self._choices(exercise, user)
         if len(cands) == 1:
             return cands[0][1]
