@@ -53,7 +53,6 @@ class RepCounter:
         self._t_start = self._t_finish = math.nan
         self._rest: tuple[float, float, int] | None = None  # (phase, stamp, frame) the phase last moved on
         self._deepest, self._t_deepest = 0.0, math.nan  # the furthest phase of the rep in progress, reached then
-        self._base = math.inf  # the lowest phase outside reps since the last one: where the person stands
 
     def _cross(self, level: float, phase: float, stamp: float) -> float:
         """Time the phase passed ``level`` between the previous frame and this one."""
@@ -70,8 +69,6 @@ class RepCounter:
         started = finished = aborted = False
         if self._prev is not None and self._prev[0] >= ref.return_step and phase < self._prev[0]:
             self._prev = (0.0, self._prev[1])  # wrapped to the start: the next rep begins from standing
-        if not self.in_rep:
-            self._base = min(self._base, phase)
         if self.in_rep and self.back_at_standing(phase):
             if self._prev is not None and self._prev[0] >= getattr(ref, "peak_step", ref.finish_step):
                 # back at standing from past the bottom: the way up near standing looks like the start
@@ -80,7 +77,7 @@ class RepCounter:
                 # back at standing from part of the way down: a rep, not deep enough
                 finished = self._finish(*self._prev, frame - 1, depth=ref.reach(self._deepest))
             else:
-                self.in_rep, aborted, self._base = False, True, math.inf
+                self.in_rep, aborted = False, True
                 logger.debug("rep broken off at frame %d", frame)
         if not self.in_rep:
             if ref.leave_step < phase < ref.return_step and self._first_frame < 0:
@@ -127,26 +124,16 @@ class RepCounter:
             tempo = (self._deepest - ref.start_step) / ref.fps / max(self._t_deepest - self._t_start, 1e-6)
         self.spans.append(RepSpan(self.reps, self._first_frame, frame, self._t_start, self._t_finish, tempo, depth))
         self.in_rep = False
-        self._first_frame, self._t_finish, self._rest, self._base = -1, math.nan, None, math.inf
+        self._first_frame, self._t_finish, self._rest = -1, math.nan, None
         return True
 
     def back_at_standing(self, phase: float) -> bool:
-        """A rep in progress is over at ``phase``: at or below :attr:`standing_step`, or below
+        """A rep in progress is over at ``phase``: at or below ``leave_step``, or below
         ``start_step`` once it went ``shallow_fraction`` of the excursion deep (a standing pose can
         read a few steps into the trajectory, where its first poses hardly differ from it)."""
         ref = self.ref
-        return phase <= self.standing_step or (
+        return phase <= ref.leave_step or (
             phase < ref.start_step and ref.reach(self._deepest) >= ref.params.shallow_fraction)
-
-    @property
-    def standing_step(self) -> float:
-        """At or below this phase a rep in progress is back at standing: ``leave_step``, or halfway
-        from where the person stood to ``start_step`` when their standing pose reads further along
-        (a trajectory cut in motion, before the live tracker has found its first step)."""
-        ref = self.ref
-        if ref.leave_step < self._base < ref.start_step:
-            return 0.5 * (self._base + ref.start_step)
-        return ref.leave_step
 
     @property
     def first_frame(self) -> int:

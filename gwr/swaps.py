@@ -73,10 +73,6 @@ class SwapGuard:
             c = keypoints[:, 2]
             seen_now = (c[_LEFT] > 0) & (c[_RIGHT] > 0)
             both = seen_now & self.seen
-        return self._decide(keypoints, vector, seen_now, both, stamp)
-
-    def _decide(self, keypoints: np.ndarray, vector: np.ndarray, seen_now: np.ndarray, both: np.ndarray,
-                stamp: float) -> np.ndarray:
         kp = keypoints
         swap = np.zeros(len(SWAP_GROUPS), bool)
         if both.any():
