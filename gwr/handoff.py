@@ -7,7 +7,8 @@ service can score it in one batch (:mod:`gwr.rounds`). A burst of one is handled
 when it comes alone (none in the last ``INLINE_GAP_S``): poses handed over one by one in a burst
 are cheaper batched by the worker. Controls travel through the same queue, so a ``start``
 affects exactly the poses sent after it; their caller waits for the reply, at most
-``CONTROL_TIMEOUT_S``. What is queued is handled in order, so a robot's order holds. Before
+``CONTROL_TIMEOUT_S``. What is queued is handled in order, and only once a burst being handled on arrival is done
+(what was queued meanwhile came after it), so a robot's order holds. Before
 :meth:`Handoff.start` and once :meth:`Handoff.close` has begun, whatever comes (a transport
 thread still delivering) is handled in its caller's thread: nothing is queued where no worker
 will take it.
@@ -58,6 +59,7 @@ class Handoff:
         self._idle = False  # the worker waits for work
         self._inline = False  # a burst is being handled on the transport's thread
         self._last_arrival = -math.inf
+        self._in_hand: list[float] = []  # the first arrival of each list being handled
         self._wake = threading.Condition()
         self._worker: threading.Thread | None = None
         self._running = False
@@ -88,6 +90,7 @@ class Handoff:
             inline = not closing and alone and self._idle and not self._queue and not self._inline
             if inline:
                 self._inline = True
+                self._in_hand.append(now)
             elif not closing:
                 self._queue.extend(items)
                 if self._idle:
@@ -100,6 +103,9 @@ class Handoff:
             finally:
                 with self._wake:
                     self._inline = False
+                    self._in_hand.remove(now)
+                    if self._queue and self._idle:
+                        self._wake.notify()  # what came meanwhile waited for this burst
 
     def ask(self, robot: str, request: Any) -> dict[str, Any]:
         """Queue one control request and wait for its reply; always returns a reply dict."""
@@ -122,8 +128,9 @@ class Handoff:
             with self._wake:
                 # Producers notify only while _idle is set; checking the queue and waiting happen
                 # under the lock they notify with, so no wake-up is lost.
+                # A burst handled on arrival goes first: what was queued behind it came later.
                 self._idle = True
-                while not self._queue and self._running:
+                while (not self._queue or self._inline) and self._running:
                     self._wake.wait(0.5)
                 self._idle = False
                 if not self._queue and not self._running:
@@ -136,9 +143,28 @@ class Handoff:
             with self._wake:
                 items = list(self._queue)
                 self._queue.clear()
-            if not items:
-                return
-            self.handle(items)
+                if not items:
+                    return
+                first = _first_arrival(items)
+                self._in_hand.append(first)
+            try:
+                self.handle(items)
+            finally:
+                with self._wake:
+                    self._in_hand.remove(first)
+
+    def handled_until(self, now: float) -> float:
+        """The arrival time before which every pose has been handled: ``now`` when nothing waits,
+        else the first arrival of what is queued or being handled. The service judges a person
+        lost by it, so a backlog (a burst that takes over a second to score) is not a person gone."""
+        with self._wake:
+            waiting = [*self._in_hand, _first_arrival(self._queue)]
+        return min(now, *waiting)
+
+
+def _first_arrival(items: Any) -> float:
+    """The arrival stamp of the first pose among queued messages (``inf`` for controls alone)."""
+    return next((item[3] for item in items if item[0] == "pose"), math.inf)
 
 
 __all__ = ["CONTROL_TIMEOUT_S", "INLINE_GAP_S", "Handoff"]

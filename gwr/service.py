@@ -46,7 +46,9 @@ Events (``<prefix>/<robot>/events``, ``{"event": name, ...}``):
 Every mode: ``person_lost`` once, after ``LOST_AFTER_S`` without a usable pose (at least
 ``MIN_USABLE_JOINTS`` confident joints); a rep in progress is then dropped, and the next usable
 frame selects again. Time comes from ``tick(now)``, called by a timer in ``coach serve`` and by
-hand in tests; arrival times from the injectable ``clock``.
+hand in tests; arrival times from the injectable ``clock``. The second is counted up to the
+arrival of the oldest pose still waiting to be scored: a service behind by a second is not a
+person gone.
 
 Fleet scale: the poses of every robot come through one subscription (``<prefix>/*/pose``, the
 robots not served here ignored; one robot alone: its own key), a burst at a time as the transport
@@ -319,8 +321,9 @@ class FeedbackService(PoseRounds):
         """Time-driven events: ``person_lost`` and the periodic ``positioning``."""
         now = self.clock() if now is None else now
         with self._lock:
+            handled = self._handoff.handled_until(now)  # a backlog is not a person gone
             for st in self.robots.values():
-                if st.last_seen is not None and not st.lost and now - st.last_seen >= LOST_AFTER_S:
+                if st.last_seen is not None and not st.lost and handled - st.last_seen >= LOST_AFTER_S:
                     st.lost = True
                     if st.tracker is not None and st.tracker.in_rep:
                         logger.info("%s: rep in progress dropped (person lost)", st.robot)
