@@ -50,6 +50,7 @@ from gwr.scoring import (
     starts_in_motion,
     timing_tolerance,
 )
+from gwr.spikes import SpikeGuard
 from gwr.stillness import REFERENCE_FPS, STILL_FRAMES, StillnessGate, standing_pose
 from gwr.subnode import Selection
 from gwr.swaps import SwapGuard
@@ -89,6 +90,7 @@ class RobotState:
     still: StillnessGate = field(default_factory=StillnessGate)
     filter: OneEuroFilter = field(default_factory=OneEuroFilter)
     swaps: SwapGuard = field(default_factory=SwapGuard)  # left/right labels the estimator swapped, put back
+    spikes: SpikeGuard = field(default_factory=SpikeGuard)  # joints off their path for a frame, missing
     selection: Selection | None = None
     followed: Followed | None = None
     tracker: PhaseTracker | None = None
@@ -178,6 +180,7 @@ class RobotState:
         self.still.reset()
         self.filter.reset()
         self.swaps = SwapGuard()
+        self.spikes = SpikeGuard()
         self.recent_red.clear()
         self.red_votes[:] = 0
         self.recent_raw.clear()

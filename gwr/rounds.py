@@ -39,6 +39,7 @@ from gwr.poses import drop_unreliable
 from gwr.positioning import usable_mask
 from gwr.rows import round_to, stack_rows
 from gwr.scoring import candidate_phases, unlike_standing
+from gwr.spikes import despike_many
 from gwr.stillness import update_many
 from gwr.subnode import learning_needed
 from gwr.swaps import update_many as swaps_back
@@ -162,13 +163,15 @@ class PoseRounds:
 
     def _frames(self, arrived: list[tuple[RobotState, Pose, np.ndarray, float]]) -> list[_Frame]:
         """The round's valid poses (:meth:`_parse`, distinct robots) as frames: the estimator's
-        guesses dropped, the sides it swapped put back and the person's presence judged for all at
-        once (row by row the numbers of one pose alone; these ran per pose, 15-20 us of a fleet's)."""
+        guesses dropped, the sides it swapped put back, its spikes taken as missing
+        (:mod:`gwr.spikes`) and the person's presence judged for all at once (row by row the numbers of one pose alone; these ran per pose, 15-20 us of a fleet's)."""
         if not arrived:
             return []
         kps = drop_unreliable(stack_rows([a[2] for a in arrived]), self.params.min_confidence)  # missing now
         present = usable_mask(kps).tolist()  # a swap moves joints with their confidences: the same counts
-        kps = swaps_back([a[0].swaps for a in arrived], kps, [a[1].stamp for a in arrived])  # sides put back
+        stamps = [a[1].stamp for a in arrived]
+        kps = swaps_back([a[0].swaps for a in arrived], kps, stamps)  # sides put back
+        kps = despike_many([a[0].spikes for a in arrived], kps, stamps)  # spikes missing
         frames = []
         for (st, pose, _, arrival), kp, is_usable in zip(arrived, kps, present):
             if is_usable:

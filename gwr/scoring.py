@@ -39,6 +39,7 @@ from gwr.params import GWRParams
 from gwr.phase import Alignment, PhaseReference, align, interpolate
 from gwr.poses import drop_unreliable
 from gwr.positioning import usable_mask
+from gwr.spikes import despike_sequence
 from gwr.stillness import STILL_FRAMES, still_mask, still_windows, window_speeds
 from gwr.swaps import unswap_sequence
 from gwr.verdict import FLAG_FRACTION, flagged_joints, rep_summary
@@ -195,7 +196,10 @@ def prepare(X: Any, stamps: np.ndarray | None = None, fps: float = 30.0, name: s
     X, swapped = unswap_sequence(X, t)
     if swapped:
         logger.info("%s: left and right put back where the pose estimator swapped them, in %d frames", name, swapped)
-    ok = usable_mask(X)
+    ok = usable_mask(X)  # the person is there with their spiked joints (as live, gwr.rounds)
+    X, spiked = despike_sequence(X, t)
+    if spiked:
+        logger.info("%s: %d joint(s) off their path for a frame taken as missing", name, spiked)
     if not ok.any():
         raise ValueError(f"{name}: no frame with a person in it")
     Xf = smooth_sequence(X, t)

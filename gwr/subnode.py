@@ -26,6 +26,7 @@ from gwr.scoring import (
     score_performance,
     sized,
 )
+from gwr.spikes import despike_sequence
 from gwr.stillness import STILL_FRAMES
 from gwr.swaps import unswap_sequence
 
@@ -244,14 +245,13 @@ class SubnodeGWR(GrowingNetwork):
         logger.info("room made for %d more nodes: max_nodes %d -> %d", free, cap, need)
 
     def _prepared(self, X: Any, fps: float) -> np.ndarray:
-        """The expert's recording as training poses: unreliable joints dropped, left and right put back
-        where the estimator swapped them (:mod:`gwr.swaps`) and gaps filled, the
-        estimator's wobble smoothed out (zero phase, :func:`gwr.filters.smooth_sequence`), so the
-        trajectory holds the movement and not the noise of one recording."""
+        """The expert's recording as training poses, unreliable joints, swapped sides (:mod:`gwr.swaps`),
+        spikes (:mod:`gwr.spikes`), gaps and wobble (zero phase) taken out: the trajectory holds the
+        movement and not the noise of one recording."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim == 3 and X.shape[-1] == 3:
-            floor = self._resolved_params().min_confidence
-            X, _ = unswap_sequence(drop_unreliable(X, floor), np.arange(len(X)) / fps)
+            t = np.arange(len(X)) / fps
+            X, _ = despike_sequence(unswap_sequence(drop_unreliable(X, self._resolved_params().min_confidence), t)[0], t)
             return smooth_sequence(fill_missing(X), fps=fps)[..., :2]
         return X
 

@@ -245,20 +245,23 @@ def turned_back(keypoints: np.ndarray, share: float, lead_in: int) -> np.ndarray
 # ------------------------------------------------------------------ DERIVED spurious joints
 SPURIOUS_PX = 40.0  # how far a spurious joint lands from the person's own, at most, in x and in y
 SPURIOUS_CONFIDENCE = (0.05, 0.25)  # OpenPose's flickering limbs and background parts
+CONFIDENT_SPURIOUS = (0.35, 0.6)  # the same reported above min_confidence (gwr.spikes)
 
 
-def spurious_joints(keypoints: np.ndarray, share: float, n_joints: int, seed: int = 0) -> np.ndarray:
+def spurious_joints(keypoints: np.ndarray, share: float, n_joints: int, seed: int = 0,
+                    confidence: tuple[float, float] = SPURIOUS_CONFIDENCE) -> np.ndarray:
     """A DERIVED recording as OpenPose gives it of a busier scene: in ``share`` of the frames,
     ``n_joints`` joints (drawn per frame) displaced uniformly up to ``SPURIOUS_PX`` in x and y, at a
-    low confidence drawn from ``SPURIOUS_CONFIDENCE`` (a flickering limb, a background part hung on
-    the body). The clips' own estimator output has none: this stands in for it, and says so."""
+    confidence drawn from ``confidence`` (by default low: a flickering limb, a background part hung
+    on the body; :data:`CONFIDENT_SPURIOUS` for the ones reported confidently). The clips' own
+    estimator output has none: this stands in for it, and says so."""
     rng = np.random.default_rng(seed)
     kp = np.array(keypoints, dtype=np.float64)
     frames = rng.choice(len(kp), int(round(share * len(kp))), replace=False)
     for f in frames:
         joints = rng.choice(kp.shape[1], n_joints, replace=False)
         kp[f, joints, :2] += rng.uniform(-SPURIOUS_PX, SPURIOUS_PX, (n_joints, 2))
-        kp[f, joints, 2] = rng.uniform(*SPURIOUS_CONFIDENCE, n_joints)
+        kp[f, joints, 2] = rng.uniform(*confidence, n_joints)
     return kp
 
 

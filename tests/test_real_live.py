@@ -9,6 +9,7 @@ first step is (:meth:`gwr.live.RobotState._first_rep_origin`). Faster reps are D
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -49,6 +50,16 @@ def live_reps(model: SubnodeGWR, keypoints: np.ndarray) -> list[dict[str, Any]]:
         service.close()
         bus.close()
     return [e for e in events if e.get("event") == "rep_done"]
+
+
+def live_against_clean(name: str, derive: Callable[[np.ndarray], np.ndarray]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The live ``rep_done`` of a clip's own rep 1 (lead-in and tail) after ``derive`` and as
+    recorded, against a model trained on rep 1."""
+    clip = load(name)
+    model = train_model(clip.rep_keypoints(1), GWRParams())
+    clean = clip.rep_keypoints(1, lead_in=LEAD_IN, tail=10)
+    (got,), (want,) = live_reps(model, derive(clean)), live_reps(model, clean)
+    return got, want
 
 
 @pytest.mark.parametrize("name", CLIPS)

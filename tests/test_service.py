@@ -10,14 +10,15 @@ from typing import Any
 import numpy as np
 import pytest
 
+import gwr.spikes
 from adapters.memory_bus import InMemoryBus
 from gwr.body25 import INDEX, JOINTS
+from gwr.live import RobotState
 from gwr.messages import Feedback, key
 from gwr.params import GWRParams
-from gwr.positioning import check_positioning
-from gwr.live import RobotState
-from gwr.service import LOST_AFTER_S, FeedbackService
 from gwr.phase import PhaseReference
+from gwr.positioning import check_positioning
+from gwr.service import LOST_AFTER_S, FeedbackService
 from gwr.stillness import STILL_FRAMES, StillnessGate
 from gwr.subnode import SubnodeGWR
 from sim.avatars import make_avatar
@@ -667,6 +668,18 @@ def test_the_wobble_measured_before_a_start_counts_when_the_person_stands_where_
     assert np.allclose(service.robots["r1"].thresholds, cap)
 
 
+def _open_spike_gate(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The spike guard's gate opened (:mod:`gwr.spikes`): a 30 px jump for a frame, which it takes as
+    missing, reaches the debounce these tests are about."""
+    monkeypatch.setattr(gwr.spikes, "SPIKE_SHARE", 1e9)
+
+
+@pytest.fixture
+def no_spike_guard(monkeypatch: pytest.MonkeyPatch) -> None:
+    _open_spike_gate(monkeypatch)
+
+
+@pytest.mark.usefixtures("no_spike_guard")
 def test_a_one_frame_keypoint_spike_does_not_flicker_a_joint_red(r1: Robot) -> None:
     r1.control(cmd="start")
     r1.send(_spiked(_standing_still(), "LWrist", [75]))
@@ -674,22 +687,33 @@ def test_a_one_frame_keypoint_spike_does_not_flicker_a_joint_red(r1: Robot) -> N
     assert not any(f["joint_red"][JOINTS.index("LWrist")] for f in r1.feedback)
 
 
-def test_a_lasting_error_turns_the_joint_red_one_frame_later(r1: Robot) -> None:
+@pytest.mark.parametrize("guarded", [False, True], ids=["debounce", "debounce and spike guard"])
+def test_a_lasting_error_turns_the_joint_red_one_frame_later(r1: Robot, monkeypatch: pytest.MonkeyPatch,
+                                                             guarded: bool) -> None:
+    """One frame later with the debounce; with the spike guard, a joint that jumps 30 px and stays is
+    taken as missing for MAX_HELD frames first (a real error grows over frames, and is not held)."""
+    if not guarded:
+        _open_spike_gate(monkeypatch)
     r1.control(cmd="start")
     r1.send(_spiked(_standing_still(), "LWrist", list(range(75, 90))))
     wrist = [f["joint_red"][JOINTS.index("LWrist")] for f in r1.feedback]
     first = wrist.index(True)
-    assert all(wrist[first:]) and first == len(wrist) - 15 + 1
+    assert all(wrist[first:]) and first == len(wrist) - 15 + 1 + (gwr.spikes.MAX_HELD if guarded else 0)
 
 
-def test_without_debounce_each_frame_has_its_own_verdict(bus: InMemoryBus, model: SubnodeGWR,
-                                                         clock: Clock) -> None:
+@pytest.mark.parametrize("guarded", [False, True], ids=["no spike guard", "spike guard"])
+def test_without_debounce_each_frame_has_its_own_verdict(bus: InMemoryBus, model: SubnodeGWR, clock: Clock,
+                                                         monkeypatch: pytest.MonkeyPatch, guarded: bool) -> None:
+    """With the spike guard, the one frame 30 px off is a spike: the wrist missing there, not red."""
+    if not guarded:
+        _open_spike_gate(monkeypatch)
     svc = FeedbackService(bus, model, ["r3"], clock=clock, threaded=False, red_window=1).start()
     try:
         r3 = Robot(bus, "r3", clock)
         r3.control(cmd="start")
         r3.send(_spiked(_standing_still(), "LWrist", [85]))
-        assert sum(f["joint_red"][JOINTS.index("LWrist")] for f in r3.feedback) == 1
+        assert sum(f["joint_red"][JOINTS.index("LWrist")] for f in r3.feedback) == (0 if guarded else 1)
+        assert (r3.feedback[85]["joint_error_px"][JOINTS.index("LWrist")] is None) is guarded
     finally:
         svc.close()
 

@@ -15,7 +15,7 @@ from sim.dataset import AVATAR_IDS, EXECUTIONS, VIEWS, generate
 from tests import real_targets
 from tests.real_data import clip_names, load, swapped_sides
 from tests.real_targets import LEAD_IN, MAX_FLAGGED, feedback
-from tests.test_real_live import live_reps
+from tests.test_real_live import live_against_clean
 
 FPS = 30.0
 
@@ -95,14 +95,8 @@ def test_coach_feedback_on_a_real_persons_own_rep_with_swapped_frames_flags_noth
 
 def test_the_live_service_gives_a_rep_with_swapped_frames_the_clean_reps_verdict() -> None:
     """Before the guard, live: 14 or more joints flagged on each clip."""
-    from controller.commands.train import train_model
-    from gwr.params import GWRParams
     for name in ("cdc_half_squat_home", "uiprmd_deep_squat_s01"):
-        clip = load(name)
-        model = train_model(clip.rep_keypoints(1), GWRParams())
-        clean = clip.rep_keypoints(1, lead_in=LEAD_IN, tail=10)
-        attempt, _ = swapped_sides(clean, 0.1, ("legs", "arms"), seed=1)
-        (got,), (want,) = live_reps(model, attempt), live_reps(model, clean)
+        got, want = live_against_clean(name, lambda clean: swapped_sides(clean, 0.1, ("legs", "arms"), seed=1)[0])
         assert got["flagged"] == want["flagged"] == [] and got["tempo"] == pytest.approx(want["tempo"], abs=0.01)
 
 
