@@ -28,6 +28,7 @@ import numpy as np
 SPIKE_SHARE = 0.06  # of the body's height: nearer its predicted place than this, a joint is taken
 SPIKE_WOBBLE = 5.0  # times the joint's mean misprediction of late (a jittery estimator's gate)
 SPIKE_ACCEL = 11.0  # body heights / s^2 the limbs may accelerate (real clips at 10 poses/s: 0.11 H)
+HEIGHT_HALF_LIFE_S = 5.0  # the body's height is the largest span of late (a squat folds it)
 BODY_MOVED = 1 / 3  # this share of the seen joints off their path at once: the body moved
 MAX_HELD = 2  # a joint refused this many frames in a row is taken on the next
 WOBBLE_RATE = 0.1  # weight of a frame in the running misprediction (the first ten: a mean)
@@ -66,7 +67,8 @@ class SpikeGuard:
                 miss = np.sqrt(np.einsum("ij,ij->i", err, err))
                 gate = _gate(self.height, self.wobble, dt)
                 if (miss <= gate).all():
-                    velocity, wobble, samples, height = _advanced(step, dt, miss, gate, self.wobble, self.samples, xy[:, 1])
+                    velocity, wobble, samples = _advanced(step, dt, miss, gate, self.wobble, self.samples)
+                    height = _height(xy[:, 1], self.height, dt)
                     self._on_path(xy.copy(), velocity, wobble, samples, float(height), stamp)
                     return keypoints
         return self._checked(keypoints, stamp)
@@ -103,10 +105,11 @@ class SpikeGuard:
         self.position = np.where(taken[:, None], xy, self.position)
         self.stamp = np.where(taken, stamp, stamps)
         self.held = np.where(taken, 0.0, self.held + off)
-        self._steady, self._last = bool(taken.all()), stamp
+        self._steady = bool(taken.all())
         ys = xy[taken, 1]
         if ys.size >= 2:
-            self.height = float(ys.max() - ys.min())
+            self.height = float(_height(ys, self.height, stamp - self._last if np.isfinite(self._last) else 0.0))
+        self._last = stamp
         if not n_off:
             return keypoints
         self.refused += n_off
@@ -116,13 +119,20 @@ class SpikeGuard:
 
 
 def _advanced(step: np.ndarray, dt: float | np.ndarray, miss: np.ndarray, gate: np.ndarray, wobble: np.ndarray,
-              samples: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A usual pose's velocities, running mispredictions, their counts and the body's height, every
-    joint taken (one guard's (25, ...), or a round's (n, 25, ...) with ``dt`` (n, 1, 1))."""
+              samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A usual pose's velocities, running mispredictions and their counts, every joint taken (one
+    guard's (25, ...), or a round's (n, 25, ...) with ``dt`` (n, 1, 1))."""
     sure = miss <= SURE_SHARE * gate
     velocity = np.where(sure[..., None], step / dt, 0.0)
     wobble = wobble + np.maximum(WOBBLE_RATE, 1.0 / (samples + 1.0)) * (miss - wobble)
-    return velocity, wobble, samples + 1.0, ys.max(axis=-1) - ys.min(axis=-1)
+    return velocity, wobble, samples + 1.0
+
+
+def _height(ys: np.ndarray, before: float | np.ndarray, dt: float | np.ndarray) -> np.ndarray:
+    """The body's height: its joints' vertical span (``ys`` (..., 25)), or the one before fading
+    with :data:`HEIGHT_HALF_LIFE_S`, whichever is larger: a squat folds the span to about half,
+    and the gate must not close on the way down."""
+    return np.maximum(ys.max(axis=-1) - ys.min(axis=-1), before * 0.5 ** (dt / HEIGHT_HALF_LIFE_S))
 
 
 def _gate(height: float | np.ndarray, wobble: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
@@ -154,8 +164,8 @@ def despike_many(guards: list[SpikeGuard], keypoints: np.ndarray, stamps: list[f
         ok = np.flatnonzero((miss <= gate).all(axis=1))
         if ok.size:
             samples = np.array([at[k].samples for k in ok.tolist()])
-            velocity, wobble, samples, height = _advanced(step[ok], dt[ok, None, None], miss[ok], gate[ok],
-                                                          wobble[ok], samples, xy[ok, :, 1])
+            velocity, wobble, samples = _advanced(step[ok], dt[ok, None, None], miss[ok], gate[ok], wobble[ok], samples)
+            height = _height(xy[ok, :, 1], h[ok], dt[ok])
             for j, k in enumerate(ok.tolist()):
                 i = rows[k]
                 at[k]._on_path(xy[k], velocity[j], wobble[j], samples[j], height[j].item(), stamps[i])

@@ -28,8 +28,8 @@ def spiked(keypoints: np.ndarray, share: float, n_joints: int, seed: int) -> np.
 
 @pytest.mark.parametrize("step", [1, 3, 10], ids=["30 fps", "10 fps", "3 fps"])
 def test_the_real_recordings_own_joints_are_left_alone(step: int) -> None:
-    """Measured: 1 joint of 128,443 at 30 fps (a knee of the gym clip's MediaPipe output), none at
-    10 or 3 poses/s."""
+    """Measured: none of 128,443 at 30 fps (the gym clip's MediaPipe knees mispredict by up to 19 px
+    there: their own wobble widens their gate), nor at 10 or 3 poses/s."""
     refused = seen = 0
     for name in clip_names():
         kp = load(name).keypoints[::step]
@@ -48,9 +48,9 @@ def test_no_simulated_view_execution_or_body_loses_a_joint() -> None:
 
 
 def test_confident_spikes_are_taken_as_missing_and_the_clean_joints_kept() -> None:
-    """At 30 fps, 20 % of the frames with 2 spiked joints: 87 % of the spikes taken as missing (99 %
-    of those over 20 px: the smaller ones lie within the estimator's wobble), 87 clean joints of
-    the 128,443 refused."""
+    """At 30 fps, 20 % of the frames with 2 spiked joints: 86 % of the spikes taken as missing (98 %
+    of those over 20 px: the smaller ones lie within the estimator's wobble), 88 clean joints of
+    the 128,443 refused (the frame after a small spike let through, mostly)."""
     caught = spikes = big_caught = big = wrong = total = 0
     for name in clip_names():
         kp = load(name).keypoints
@@ -113,7 +113,7 @@ def test_the_live_service_gives_a_rep_with_confident_spikes_the_clean_reps_verdi
 
 def test_a_reference_recorded_with_confident_spikes_trains_about_the_clean_trajectory() -> None:
     """Before the guard, with 20 % of the frames carrying 3 spikes: 99th percentile of the steps'
-    joints 8-10.5 px off the clean trajectory, the most 19-27 px; with it 0.7-1.1 and 4-11 px (the
+    joints 8-10.5 px off the clean trajectory, the most 19-27 px; with it 0.9-1.3 and 4-11 px (the
     spikes within the estimator's wobble are smoothed in)."""
     from controller.commands.train import train_model
     from gwr.params import GWRParams
