@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from gwr.body25 import JOINTS
+from gwr.depth import Bottom, least_errors
 from gwr.feedback import (
     body_scale,
     body_scales,
@@ -84,12 +85,11 @@ def frame_errors(observed: np.ndarray, expected: np.ndarray, phase: np.ndarray, 
                  tolerance: float | np.ndarray | None = None) -> np.ndarray:
     """Per-joint ``d_pose`` (n, 25) of frames (n, 25, 3) against trajectory ``expected`` (T, 25, 2)
     at their ``phase`` (n,): the least over the timing ``tolerance`` (steps, per frame; default
-    ``timing_tolerance_steps``), in the trajectory's pixels."""
+    ``timing_tolerance_steps``), in the trajectory's pixels. Frames deeper than the trajectory's
+    bottom are compared with it continued as deep (:class:`gwr.depth.Bottom`)."""
     phases = candidate_phases(phase, params.timing_tolerance_steps if tolerance is None else tolerance)
     obs = rescale(observed, scale)
-    k, n = phases.shape
-    errors = scorer(np.concatenate([obs] * k), interpolate(expected, phases.reshape(-1)), params, roll=roll)
-    return np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+    return least_errors(scorer, obs, interpolate(expected, phases), Bottom(expected), params, roll)
 
 
 @dataclass
