@@ -3,8 +3,8 @@ product's figures on subjects 1-3 were set): the targets that hold on every one 
 
 Each subject's rep 1 is the reference (``coach feedback --reference``), as in
 ``tests/test_real_recordings.py`` for subjects 1-3; ``bench/bench_real_subjects.py`` measures all
-ten subjects, with the targets that do not hold (a next rep deeper than the reference, an
-"incorrect" squat that stays shallow), which are asserted here as the known failures they are.
+ten subjects, with the targets that do not hold (an "incorrect" squat whose fault is not the
+torso or the hips), which are left out here and said why.
 """
 from __future__ import annotations
 
@@ -52,14 +52,10 @@ def test_a_new_subjects_three_rep_recording_gives_three_reps_and_two_after_the_r
 
 
 # s06's reps 2 and 3 go 5 px (about 5 cm) deeper than its rep 1: at the bottom the whole upper body
-# sits below the trajectory's deepest step, and the arms' own few pixels of difference tip 3-4 joints
-# over the 10 % of the rep's frames that flag one (bench/bench_real_subjects.py).
-NEXT_REP_DEEPER = {"uiprmd_deep_squat_s06"}
-
-
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
-    n in NEXT_REP_DEEPER, strict=True, reason="rep 2 deeper than the reference rep flags the upper body at the bottom"))
-    for n in NEW_SUBJECTS], ids=_id)
+# sat below the trajectory's deepest step, the hands twice as far as the hips (folding forward, seen
+# from the front), and 3-4 arm joints were flagged. The bottom is now continued the way the
+# trajectory reaches it (gwr.depth.Bottom): 0 joints flagged, as for the other subjects.
+@pytest.mark.parametrize("name", NEW_SUBJECTS, ids=_id)
 def test_a_new_subjects_next_rep_flags_at_most_one_joint(name: str) -> None:
     result = real_targets.check_next_rep_after_lead_in(name)
     assert result.passed, result.detail
@@ -67,11 +63,58 @@ def test_a_new_subjects_next_rep_flags_at_most_one_joint(name: str) -> None:
     assert rep["too_fast"] is False and len(result.data["flagged"]) <= MAX_FLAGGED
 
 
+FEET = [JOINTS.index(n) for n in ("RAnkle", "LAnkle", "LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")]
+ARMS = ("RElbow", "RWrist", "LElbow", "LWrist")
+
+
+def _hips_over_feet(keypoints: np.ndarray) -> np.ndarray:
+    return keypoints[:, JOINTS.index("MidHip"), 1] - keypoints[:, FEET, 1].mean(axis=1)
+
+
+@pytest.mark.parametrize("rep", [2, 3])
+@pytest.mark.parametrize("move", [(10.0, 0.0), (0.0, 10.0)], ids=["out", "down"])
+def test_an_arm_error_at_the_bottom_of_a_deeper_squat_is_still_flagged(rep: int, move: tuple[float, float]) -> None:
+    """DERIVED: s06's deeper rep with the elbows and wrists 10 px off (twice ``d_pose``) only in the
+    frames where the hips are deeper than rep 1's deepest: going deeper pardons no arm error."""
+    clip = load("uiprmd_deep_squat_s06")
+    reference, attempt = clip.rep_keypoints(1), clip.rep_keypoints(rep, lead_in=LEAD_IN)
+    deeper = _hips_over_feet(attempt) > _hips_over_feet(reference).max()
+    assert deeper.sum() >= 0.15 * (len(attempt) - LEAD_IN)
+    assert feedback(reference, attempt)["flagged"] == []
+    for j in ARMS:
+        attempt[deeper, JOINTS.index(j), :2] += move
+    assert set(feedback(reference, attempt)["flagged"]) == set(ARMS)
+
+
+@pytest.mark.parametrize("rep", [2, 3])
+def test_live_a_deeper_next_rep_flags_no_arms_and_an_arm_error_there_still_is(rep: int) -> None:
+    """The live service, after 2 s of standing (DERIVED: the first frame held, so the wobble is
+    measured and the red thresholds are ``d_pose`` itself, not the ``max_noise_px`` cap a 10-frame
+    lead-in leaves them at): s06's deeper rep flags no joint (before: 1-2 wrists), and with the
+    elbows and wrists 15 px lower in its deeper frames, all four (the live thresholds of the arms
+    are 9-11 px here: the wobble of the causal filter's frames; offline, 10 px is flagged)."""
+    from controller.commands.train import train_model
+    from gwr.params import GWRParams
+    from tests.test_real_live import live_reps
+    clip = load("uiprmd_deep_squat_s06")
+    model = train_model(clip.rep_keypoints(1), GWRParams())
+    attempt = clip.rep_keypoints(rep, lead_in=LEAD_IN, tail=LEAD_IN)
+    attempt = np.concatenate([np.repeat(attempt[:1], 60, axis=0), attempt])
+    (done,) = live_reps(model, attempt)
+    assert done["flagged"] == [] and done["too_fast"] is False, done["flagged"]
+    deeper = _hips_over_feet(attempt) > _hips_over_feet(clip.rep_keypoints(1)).max()
+    for j in ARMS:
+        attempt[deeper, JOINTS.index(j), 1] += 15.0
+    (done,) = live_reps(model, attempt)
+    assert set(done["flagged"]) == set(ARMS), done["flagged"]
+
+
 # An "incorrect" squat that stays shallow (hip drop under half the correct one's) turns back before
 # the trajectory's deepest step: a rep not deep enough (gwr.reps: RepSpan.depth), judged against the
 # trajectory's bottom (subjects 7 and 10's rep 1; before, "no complete rep found" and nothing scored).
-# Subject 8's incorrect rep 1 differs least from their correct squats (as deep, the same lean; the
-# knees 1.08 against 1.28 ankle widths apart): 2 arm joints flagged, not the torso; left out.
+# Subject 8's incorrect rep 1 differs from their correct squats only at the knees (as deep, the same
+# lean; the knees 1.08 against 1.28 ankle widths apart): its torso and hips stay within 3 px of the
+# correct squat's, and the right knee is flagged (below), not the torso; left out here.
 INCORRECT_REPS = [(n, r) for n in NEW_SUBJECTS for r in (1, 2) if (n, r) != ("uiprmd_deep_squat_s08", 1)]
 
 
@@ -84,6 +127,12 @@ def test_a_new_subjects_incorrect_squat_flags_the_torso_or_the_hips(name: str, r
     result = feedback(load(name).rep_keypoints(1), bad.rep_keypoints(rep, lead_in=LEAD_IN, tail=tail))
     assert len(result["reps"]) == 1, real_targets._rep_summary(result)
     assert set(TORSO_OR_HIPS) & set(result["flagged"]), result["flagged"]
+
+
+def test_subject_8s_knees_in_squat_flags_a_knee() -> None:
+    bad = load("uiprmd_deep_squat_s08_incorrect")
+    result = feedback(load("uiprmd_deep_squat_s08").rep_keypoints(1), bad.rep_keypoints(1, lead_in=LEAD_IN, tail=LEAD_IN))
+    assert len(result["reps"]) == 1 and {"RKnee", "LKnee"} & set(result["flagged"]), result["flagged"]
 
 
 def test_the_derived_shallow_rep_is_the_persons_own_poses_turned_back_at_that_depth() -> None:
