@@ -59,8 +59,9 @@ def test_arms_not_raised_flags_elbows_and_wrists_and_never_the_feet(folders, tmp
 def test_the_json_has_the_issues_schema(folders, tmp_path: Path) -> None:
     result = feedback(tmp_path, "--reference", folders["reference"], "--attempt", folders["missing"],
                       "--width", "480", "--height", "320")
-    assert set(result) == {"frames", "joints", "flagged", "reps", "continual_learning", "scale", "mirrored"}
+    assert set(result) == {"frames", "joints", "flagged", "reps", "continual_learning", "scale", "mirrored", "reference"}
     assert result["mirrored"] is False
+    assert result["reference"]["learnt"] == "as recorded" and result["reference"]["reps"] in (0, 1)
     assert [f["index"] for f in result["frames"]] == list(range(100))
     for frame in result["frames"]:
         assert set(frame) == {"index", "phase", "in_rep", "joint_error_px", "joint_red"}
@@ -196,3 +197,18 @@ def test_several_reps_at_another_frame_rate_are_scored_rep_by_rep(folders, tmp_p
     assert result["flagged"] == []
     out = main(["feedback", "--reference", str(folders["reference"]), "--attempt", str(attempt), "--fps", "10"])
     assert out == 0
+
+
+@pytest.mark.parametrize("subject", ["s01", "s02", "s10"])
+def test_a_whole_set_as_the_reference_is_learnt_as_one_rep_and_each_rep_found_against_it(subject: str) -> None:
+    """A real person's whole recording of three reps as ``--reference`` (what a coach hands over):
+    before, its three reps were one trajectory, and any one rep of the attempt was no rep at all."""
+    from tests.real_data import load
+    from tests.real_targets import LEAD_IN, MAX_FLAGGED
+    from tests.real_targets import feedback as coach_feedback
+    clip = load(f"uiprmd_deep_squat_{subject}")
+    for rep in clip.reps:
+        result = coach_feedback(clip.keypoints, clip.rep_keypoints(rep.index, lead_in=LEAD_IN))
+        assert result["reference"]["reps"] == 3 and result["reference"]["learnt"] == "consensus"
+        (scored,) = result["reps"]
+        assert len(scored["flagged"]) <= MAX_FLAGGED and 0.85 <= scored["tempo"] <= 1.25, scored

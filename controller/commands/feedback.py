@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from adapters.coach_frame import read_keypoints
+from controller.recorded import DEFAULT_KEEP
 from gwr.body25 import JOINTS
+from gwr.demonstration import DemonstrationParams, analyse
 from gwr.enrolment import NoRepError
 from gwr.params import GWRParams
 from gwr.scoring import SequenceScore
@@ -73,6 +75,32 @@ def _learn_baseline(model: SubnodeGWR, baseline: np.ndarray, exercise: str, fps:
             "first_frame_d_pose_px": result.first_frame_d_pose_px}
 
 
+def reference_rep(reference: np.ndarray, fps: float, params: GWRParams) -> tuple[np.ndarray, dict[str, Any]]:
+    """The performance to train on: ``reference`` as recorded when it holds one rep (or none the
+    demonstration finder sees: a rep cut at its ends); when it holds several (an expert's whole set,
+    standing between), the rep ``coach record`` learns from it, their consensus at the medoid's
+    steps (:mod:`gwr.demonstration`), or the medoid alone where a rep is not the exercise (the reps
+    disagree past ``max_px``, where ``coach record`` refuses): the trajectory is one rep, and an
+    attempt's reps are each followed along it. Also what was found, for the output."""
+    try:
+        demo = analyse(reference, fps=fps, name="--reference", gwr=params)
+    except NoRepError:
+        return reference, {"reps": 0, "learnt": "as recorded"}
+    if len(demo.reps) < 2:
+        return reference, {"reps": len(demo.reps), "learnt": "as recorded"}
+    keep = DEFAULT_KEEP
+    worst = demo.worst_part()
+    if worst is not None and worst[1] > DemonstrationParams().max_px:  # coach record would refuse it:
+        keep = "best"  # a rep is something else (a step, a bow), and only the medoid is learnt
+        logger.warning("--reference: its reps disagree (the %s by %.1f px); rep %d alone learnt", *worst, demo.rep.index)
+    logger.info("--reference: %d reps; %s learnt (rep %d's steps, frames %d-%d), as coach record does",
+                len(demo.reps), keep, demo.rep.index, demo.rep.start_frame, demo.rep.end_frame)
+    return demo.training(keep), {
+        "reps": len(demo.reps), "learnt": keep, "rep": demo.rep.index,
+        "frames": [demo.rep.start_frame, demo.rep.end_frame],
+        "consistency_px": None if demo.consistency_px is None else round(demo.consistency_px, 2)}
+
+
 def score_performance(reference: np.ndarray | None, attempt: np.ndarray, baseline: np.ndarray | None,
                       params: GWRParams, flag_fraction: float = 0.1, *, model: SubnodeGWR | None = None,
                       exercise: str = "squat", user: str | None = None, fps: float = 30.0,
@@ -93,7 +121,7 @@ def score_performance(reference: np.ndarray | None, attempt: np.ndarray, baselin
     return score, learning
 
 
-def to_json(score: SequenceScore, learning: dict[str, Any]) -> dict[str, Any]:
+def to_json(score: SequenceScore, learning: dict[str, Any], reference: dict[str, Any] | None = None) -> dict[str, Any]:
     frames = []
     for i, (errors, red) in enumerate(zip(score.errors, score.red)):
         frames.append({"index": i, "phase": round(float(score.phase[i]), 3), "in_rep": bool(score.in_rep[i]),
@@ -110,13 +138,19 @@ def to_json(score: SequenceScore, learning: dict[str, Any]) -> dict[str, Any]:
            "continual_learning": {k: (round(float(v), 3) if k == "first_frame_d_pose_px" else v)
                                   for k, v in learning.items()},
            "scale": round(score.scale, 4), "mirrored": score.mirrored}
+    if reference is not None:
+        out["reference"] = reference
     if not score.reps:
         out["reps_note"] = NO_REP_NOTE
     return out
 
 
-def table(score: SequenceScore, learning: dict[str, Any]) -> str:
+def table(score: SequenceScore, learning: dict[str, Any], reference: dict[str, Any] | None = None) -> str:
     lines = [f"{'joint':<10} {'mean px':>8} {'red %':>6}  verdict", "-" * 36]
+    if reference is not None and reference["learnt"] != "as recorded":
+        what = "their consensus, at" if reference["learnt"] == "consensus" else "only"
+        lines.insert(0, f"reference: {reference['reps']} reps; learnt {what} rep {reference['rep']} "
+                        f"(frames {reference['frames'][0]}-{reference['frames'][1]}), as coach record does")
     for name in JOINTS:
         s = score.joints[name]
         mean = "-" if s.mean_error_px is None else f"{s.mean_error_px:8.1f}"
@@ -158,8 +192,10 @@ def run(args: argparse.Namespace) -> int:
                              f"(it has: {', '.join(model.trajectories_)})")
         if args.user is not None and args.user not in model.subnodes_[args.exercise]:
             raise ValueError(f"--user: {args.user!r} is not enrolled for {args.exercise!r} in {args.model}")
-    else:
-        reference = read_keypoints(args.reference, min_frames=2, width=params.width, height=params.height)
+    found = None
+    if model is None:
+        reference, found = reference_rep(read_keypoints(args.reference, min_frames=2, width=params.width,
+                                                        height=params.height), reference_fps, params)
     attempt = read_keypoints(args.attempt, width=params.width, height=params.height)
     baseline = (read_keypoints(args.baseline, min_frames=2, width=params.width, height=params.height)
                 if args.baseline else None)
@@ -167,8 +203,8 @@ def run(args: argparse.Namespace) -> int:
                                         exercise=args.exercise, user=args.user, fps=fps,
                                         reference_fps=reference_fps, baseline_fps=baseline_fps)
     if args.out:
-        atomic_write_bytes(args.out, json.dumps(to_json(score, learning), indent=1).encode("utf-8"))
+        atomic_write_bytes(args.out, json.dumps(to_json(score, learning, found), indent=1).encode("utf-8"))
         logger.info("wrote %s", args.out)
     else:
-        sys.stdout.write(table(score, learning) + "\n")
+        sys.stdout.write(table(score, learning, found) + "\n")
     return 0
