@@ -5,7 +5,9 @@ Shared by ``coach record --from`` (:mod:`controller.commands.record`) and ``coac
 (:func:`gwr.demonstration.analyse`, aligned to the exercise's trajectory when the model has it),
 :func:`refusal` says why it cannot be learnt, :func:`learn_and_save` learns it as the exercise
 (a new model, or a further exercise, or the exercise recorded again) and writes the model
-atomically, and :class:`Recorded` reports it as a table or JSON.
+atomically, and :class:`Recorded` reports it as a table or JSON. :func:`reference_rep` is the
+same learning for ``coach feedback --reference`` and ``coach train --reference``: an expert's
+whole set learnt as the one rep ``coach record`` would.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import numpy as np
 from controller.errors import UsageError
 from controller.models import coaching_model
 from gwr.demonstration import Demonstration, DemonstrationParams, analyse
+from gwr.enrolment import NoRepError
 from gwr.params import GWRParams
 from gwr.store import load_model, save_model
 from gwr.subnode import SubnodeGWR
@@ -210,3 +213,28 @@ def report(result: Recorded, as_json: bool) -> None:
     sys.stdout.write((json.dumps(result.to_json(), indent=1) if as_json else result.table()) + "\n")
 
 
+def reference_rep(reference: np.ndarray, fps: float, params: GWRParams,
+                  name: str = "--reference") -> tuple[np.ndarray, dict[str, Any]]:
+    """The performance to train on: ``reference`` as recorded when it holds one rep (or none the
+    demonstration finder sees: a rep cut at its ends); when it holds several (an expert's whole set,
+    standing between), the rep ``coach record`` learns from it, their consensus at the medoid's
+    steps (:mod:`gwr.demonstration`), or the medoid alone where a rep is not the exercise (the reps
+    disagree past ``max_px``, where ``coach record`` refuses): the trajectory is one rep, and an
+    attempt's reps are each followed along it. Also what was found, for the output."""
+    try:
+        demo = analyse(reference, fps=fps, name=name, gwr=params)
+    except NoRepError:
+        return reference, {"reps": 0, "learnt": "as recorded"}
+    if len(demo.reps) < 2:
+        return reference, {"reps": len(demo.reps), "learnt": "as recorded"}
+    keep = DEFAULT_KEEP
+    worst = demo.worst_part()
+    if worst is not None and worst[1] > DemonstrationParams().max_px:  # coach record would refuse it:
+        keep = "best"  # a rep is something else (a step, a bow), and only the medoid is learnt
+        logger.warning("%s: its reps disagree (the %s by %.1f px); rep %d alone learnt", name, *worst, demo.rep.index)
+    logger.info("%s: %d reps; %s learnt (rep %d's steps, frames %d-%d), as coach record does",
+                name, len(demo.reps), keep, demo.rep.index, demo.rep.start_frame, demo.rep.end_frame)
+    return demo.training(keep), {
+        "reps": len(demo.reps), "learnt": keep, "rep": demo.rep.index,
+        "frames": [demo.rep.start_frame, demo.rep.end_frame],
+        "consistency_px": None if demo.consistency_px is None else round(demo.consistency_px, 2)}

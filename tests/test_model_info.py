@@ -150,3 +150,18 @@ def test_train_stores_the_frame_rate_and_the_exercise_name(tmp_path: Path) -> No
     assert model.fps_ == {"deep_squat": 60.0}
     bad = coach("train", "--out", str(tmp_path / "n.npz"), "--exercise", "deep squat")
     assert bad.returncode == 2 and "plain identifier" in bad.stderr and not (tmp_path / "n.npz").exists()
+
+
+def test_train_on_a_whole_set_learns_one_rep_as_coach_record_does(tmp_path: Path) -> None:
+    """UI-PRMD subject 2's recording of three reps: the trajectory is their consensus, about one
+    rep long, not the whole recording (before: 3 reps and their rests as one trajectory)."""
+    from adapters.openpose import write_sequence
+    from tests.real_data import load
+    clip = load("uiprmd_deep_squat_s02")
+    write_sequence(tmp_path / "set", clip.keypoints)
+    done = coach("train", "--reference", str(tmp_path / "set"), "--out", str(tmp_path / "m.npz"))
+    assert done.returncode == 0, done.stderr
+    assert "consensus of its 3 reps" in done.stdout
+    steps = len(load_model(tmp_path / "m.npz").trajectories_["squat"])
+    longest = max(rep.end - rep.start + 1 for rep in clip.reps)
+    assert steps < 2 * longest < len(clip.keypoints), (steps, longest, len(clip.keypoints))

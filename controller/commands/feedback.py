@@ -12,9 +12,8 @@ from typing import Any
 import numpy as np
 
 from adapters.coach_frame import read_keypoints
-from controller.recorded import DEFAULT_KEEP
+from controller.recorded import reference_rep
 from gwr.body25 import JOINTS
-from gwr.demonstration import DemonstrationParams, analyse
 from gwr.enrolment import NoRepError
 from gwr.params import GWRParams
 from gwr.scoring import SequenceScore
@@ -73,32 +72,6 @@ def _learn_baseline(model: SubnodeGWR, baseline: np.ndarray, exercise: str, fps:
     needed, rule = learning_needed(chosen, model.params_, model.learning_trigger)
     return {"triggered": needed, "rule": rule, "subnodes_created": True,
             "first_frame_d_pose_px": result.first_frame_d_pose_px}
-
-
-def reference_rep(reference: np.ndarray, fps: float, params: GWRParams) -> tuple[np.ndarray, dict[str, Any]]:
-    """The performance to train on: ``reference`` as recorded when it holds one rep (or none the
-    demonstration finder sees: a rep cut at its ends); when it holds several (an expert's whole set,
-    standing between), the rep ``coach record`` learns from it, their consensus at the medoid's
-    steps (:mod:`gwr.demonstration`), or the medoid alone where a rep is not the exercise (the reps
-    disagree past ``max_px``, where ``coach record`` refuses): the trajectory is one rep, and an
-    attempt's reps are each followed along it. Also what was found, for the output."""
-    try:
-        demo = analyse(reference, fps=fps, name="--reference", gwr=params)
-    except NoRepError:
-        return reference, {"reps": 0, "learnt": "as recorded"}
-    if len(demo.reps) < 2:
-        return reference, {"reps": len(demo.reps), "learnt": "as recorded"}
-    keep = DEFAULT_KEEP
-    worst = demo.worst_part()
-    if worst is not None and worst[1] > DemonstrationParams().max_px:  # coach record would refuse it:
-        keep = "best"  # a rep is something else (a step, a bow), and only the medoid is learnt
-        logger.warning("--reference: its reps disagree (the %s by %.1f px); rep %d alone learnt", *worst, demo.rep.index)
-    logger.info("--reference: %d reps; %s learnt (rep %d's steps, frames %d-%d), as coach record does",
-                len(demo.reps), keep, demo.rep.index, demo.rep.start_frame, demo.rep.end_frame)
-    return demo.training(keep), {
-        "reps": len(demo.reps), "learnt": keep, "rep": demo.rep.index,
-        "frames": [demo.rep.start_frame, demo.rep.end_frame],
-        "consistency_px": None if demo.consistency_px is None else round(demo.consistency_px, 2)}
 
 
 def score_performance(reference: np.ndarray | None, attempt: np.ndarray, baseline: np.ndarray | None,

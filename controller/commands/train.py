@@ -9,6 +9,7 @@ import numpy as np
 
 from adapters.coach_frame import read_keypoints
 from controller.models import coaching_model
+from controller.recorded import reference_rep
 from gwr.params import GWRParams
 from gwr.store import save_model
 from gwr.subnode import DEFAULT_FPS, SubnodeGWR, check_exercise, check_fps
@@ -60,10 +61,14 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ValueError(f"{option}: {exc}") from None
     params = GWRParams(width=args.width, height=args.height, n_epochs=args.epochs).validate()
-    reference = reference_performance(args.reference, params)
+    reference, found = reference_performance(args.reference, params), None
+    if args.reference is not None:  # an expert's whole set: the one rep coach record would learn
+        reference, found = reference_rep(reference, args.fps, params)
     model = train_model(reference, params, args.exercise, args.seed, args.fps)
     save_model(model, args.out)
     n_steps = len(model.trajectories_[args.exercise])
-    print(f"trained {args.exercise!r} on {len(reference)} frames: {model.n_nodes_} nodes, "
+    learnt = "" if found is None or found["learnt"] == "as recorded" else (
+        f" ({found['learnt']} of its {found['reps']} reps, as coach record learns them)")
+    print(f"trained {args.exercise!r} on {len(reference)} frames{learnt}: {model.n_nodes_} nodes, "
           f"trajectory of {n_steps} steps; wrote {args.out}")
     return 0
