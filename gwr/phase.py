@@ -53,7 +53,7 @@ from gwr.parts import (
     measure,
     part_displacement,
 )
-from gwr.phase_kernels import costs, joint_weights, move, spread_beliefs, viterbi
+from gwr.phase_kernels import costs, joint_weights, kinds, move, spread_beliefs, viterbi
 from gwr.refine import refine_many, window_costs
 from gwr.reps import RepCounter, RepSpan
 from gwr.rows import stack_rows
@@ -347,10 +347,7 @@ def track_many(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: list
     kind of trajectory (number of states and parameters); the trackers must be distinct. A
     tracker's result does not depend on the others' (:mod:`gwr.phase_kernels`)."""
     out: list[PhaseUpdate | None] = [None] * len(trackers)
-    groups: dict[tuple, list[int]] = {}
-    for i, t in enumerate(trackers):
-        groups.setdefault((t.ref.n_states, t.ref.params), []).append(i)
-    for rows in groups.values():
+    for rows in kinds([t.ref for t in trackers]):
         updates = _track_group([trackers[i] for i in rows], keypoints[rows] if len(rows) < len(trackers) else keypoints,
                                [stamps[i] for i in rows])
         for i, update in zip(rows, updates):

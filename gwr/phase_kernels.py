@@ -90,15 +90,28 @@ def spread_beliefs(refs: list[Any], beliefs: list[np.ndarray]) -> tuple[np.ndarr
                   np.array([len(r._start_region) for r in refs], dtype=np.float64), p.p_wrap, p.p_restart)
 
 
+def kinds(refs: list[Any]) -> list[list[int]]:
+    """Indices of ``refs`` (:class:`gwr.phase.PhaseReference`) grouped by kind of trajectory (number of
+    states and parameters: what one call's rows must share), each group in order. A reference's
+    kind is looked up once, not once a row (the parameters' hash alone cost 1.5 us a robot)."""
+    by_ref: dict[int, list[int]] = {}
+    for i, r in enumerate(refs):
+        by_ref.setdefault(id(r), []).append(i)
+    if len(by_ref) == 1:
+        return list(by_ref.values())
+    groups: dict[tuple, list[int]] = {}
+    for rows in by_ref.values():
+        groups.setdefault((refs[rows[0]].n_states, refs[rows[0]].params), []).extend(rows)
+    return [sorted(rows) for rows in groups.values()]
+
+
 def prepare_many(trackers: list[Any]) -> None:
     """Work out what the next frame of each :class:`gwr.phase.PhaseTracker` needs of its belief
     alone (the band-free part of the transition, :func:`spread`) now, off the next frame's path to
     its feedback: the live service calls it once a round's feedback is out. The same numbers as
     worked out then."""
-    groups: dict[tuple, list[Any]] = {}
-    for t in trackers:
-        groups.setdefault((t.ref.n_states, t.ref.params), []).append(t)
-    for group in groups.values():
+    for rows in kinds([t.ref for t in trackers]):
+        group = [trackers[i] for i in rows]
         b, cs = spread_beliefs([t.ref for t in group], [t._belief for t in group])
         for i, t in enumerate(group):
             t._spread = (b[i], cs[i])
