@@ -47,16 +47,44 @@ def costs(tx: np.ndarray, ty: np.ndarray, disp: np.ndarray, per_joint: np.ndarra
     y displacements: per joint the distance capped at ``cap_px``, weighted by ``per_joint`` (m, U).
     ``tx``, ``ty`` (m, S, U): each row its own states (a window of the trajectory's); a state's cost
     is the same either way."""
-    shape = (len(disp),) + tx.shape[-2:]  # C order, so that each row's sum runs along its own memory
-    dx = np.subtract(tx if tx.ndim == 3 else tx[None], disp[:, None, :, 0], out=np.empty(shape))
-    dy = np.subtract(ty if ty.ndim == 3 else ty[None], disp[:, None, :, 1], out=np.empty(shape))
+    m, u = per_joint.shape
+    shape = (u, m, tx.shape[-2])  # a joint's (rows, states) contiguous: the sum over joints runs plane by plane
+    dx = np.subtract(tx.T[:, None] if tx.ndim == 2 else tx.transpose(2, 0, 1), disp[:, :, 0].T[:, :, None],
+                     out=np.empty(shape))
+    dy = np.subtract(ty.T[:, None] if ty.ndim == 2 else ty.transpose(2, 0, 1), disp[:, :, 1].T[:, :, None],
+                     out=np.empty(shape))
     dx *= dx
     dy *= dy
     dx += dy
     np.sqrt(dx, out=dx)
     np.minimum(dx, cap_px, out=dx)
-    dx *= per_joint[:, None, :]
-    return dx.sum(axis=2)
+    dx *= per_joint.T[:, :, None]
+    return plane_sum(dx)
+
+
+def plane_sum(planes: np.ndarray) -> np.ndarray:
+    """``np.moveaxis(planes, 0, -1).sum(axis=-1)`` of (U, ...) planes, U < 128, the same bits: numpy's
+    pairwise sum of a contiguous row (eight partial sums, then the rest one by one), done plane
+    by plane. A sum along a short last axis costs numpy a loop per row (a third of :func:`costs`
+    for a round of robots); these are U - 1 whole-array additions."""
+    u = len(planes)
+    if u < 8:
+        out = planes[0].copy() if u else np.zeros(planes.shape[1:])
+        for plane in planes[1:]:
+            out += plane
+        return out
+    r = planes[:8].copy()
+    tail = u - u % 8
+    for i in range(8, tail, 8):
+        r += planes[i:i + 8]
+    out, pair = r[0] + r[1], r[2] + r[3]
+    out += pair
+    half, pair = r[4] + r[5], r[6] + r[7]
+    half += pair
+    out += half
+    for plane in planes[tail:]:
+        out += plane
+    return out
 
 
 def spread(belief: np.ndarray, start: np.ndarray, end: np.ndarray, n_start: np.ndarray | float,

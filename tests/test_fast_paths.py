@@ -313,3 +313,21 @@ def test_joint_weights_of_frames_with_every_joint_seen_are_the_plain_ones(missin
     assert np.array_equal(joint_weights(seen, departure, ref.informative[None], 0.02, count), expected)
     assert np.array_equal(joint_weights(seen, departure, informative, 0.02), expected)
     assert np.array_equal(np.add.reduceat(seen.astype(np.float64), PART_START, axis=1), count)
+
+
+@pytest.mark.parametrize("joints", [1, 2, 5, 7, 8, 9, 12, 15, 16, 17, 24, 25])
+def test_the_state_costs_summed_plane_by_plane_are_numpys_sum_over_the_joints(joints: int) -> None:
+    """gwr.phase_kernels.costs sums its joints plane by plane (plane_sum), in numpy's pairwise order:
+    the plain per-state formula, summed along the joints' axis, bit for bit, for a trajectory's
+    states shared by every row and for each row's own (gathered) states."""
+    from gwr.phase_kernels import costs
+    rng = np.random.default_rng(joints)
+    tx, ty = rng.normal(0, 30, (60, joints)), rng.normal(0, 30, (60, joints))
+    for rows in (1, 6, 33):
+        disp, weight = rng.normal(0, 30, (rows, joints, 2)), rng.random((rows, joints))
+        at = rng.integers(0, 60, (rows, 17))
+        for x, y in ((tx, ty), (tx[at], ty[at])):
+            x3, y3 = (x[None], y[None]) if x.ndim == 2 else (x, y)
+            plain = (np.minimum(np.sqrt((x3 - disp[:, None, :, 0]) ** 2 + (y3 - disp[:, None, :, 1]) ** 2), 12.0)
+                     * weight[:, None, :]).sum(axis=2)
+            assert np.array_equal(costs(x, y, disp, weight, 12.0), plain)
