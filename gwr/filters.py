@@ -224,8 +224,13 @@ def noise_floor(standing: np.ndarray) -> np.ndarray:
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN, handled below
         if gaps.any():
             centre[gaps] = np.nanmedian(xy[:, gaps], axis=0)
-        dist = np.linalg.norm(xy - centre, axis=-1)
-        rms = np.sqrt(np.nanmean(dist ** 2, axis=0))
+        # np.linalg.norm's arithmetic, squared, and np.nanmean's, without their wrappers (which took
+        # 60 of the 130 us of a 40-frame run; live, this runs at every rep's start): the same numbers
+        d = xy - centre
+        dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+        dist *= dist
+        seen = ~np.isnan(dist)
+        rms = np.sqrt(np.where(seen, dist, 0.0).sum(axis=0) / seen.sum(axis=0))
     return np.where(present.sum(axis=0) >= 3, rms, np.nan)
 
 

@@ -126,9 +126,10 @@ def test_a_reps_joint_means_are_each_columns_mean_over_the_frames_it_was_seen_in
 
 def test_the_noise_floor_is_the_nanmedian_one() -> None:
     rng = np.random.default_rng(2)
-    for missing in (0.0, 0.05, 0.6):
-        frames = rng.normal(200.0, 2.0, (12, 25, 3))
-        frames[..., 2] = rng.uniform(size=(12, 25)) >= missing
+    for missing, n in ((0.0, 12), (0.05, 12), (0.6, 12), (0.0, 90), (0.1, 40), (0.02, 2)):
+        frames = rng.normal(200.0, 2.0, (n, 25, 3))
+        frames[..., 2] = rng.uniform(size=(n, 25)) >= missing
+        frames[:, 7, 2] = 0.0 if n == 40 else frames[:, 7, 2]  # a joint never seen
         xy = np.where(frames[..., 2:] > 0, frames[..., :2], np.nan)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
