@@ -47,26 +47,31 @@ def costs(tx: np.ndarray, ty: np.ndarray, disp: np.ndarray, per_joint: np.ndarra
     y displacements: per joint the distance capped at ``cap_px``, weighted by ``per_joint`` (m, U).
     ``tx``, ``ty`` (m, S, U): each row its own states (a window of the trajectory's); a state's cost
     is the same either way."""
-    m, u = per_joint.shape
-    shape = (u, m, tx.shape[-2])  # a joint's (rows, states) contiguous: the sum over joints runs plane by plane
-    dx = np.subtract(tx.T[:, None] if tx.ndim == 2 else tx.transpose(2, 0, 1), disp[:, :, 0].T[:, :, None],
-                     out=np.empty(shape))
-    dy = np.subtract(ty.T[:, None] if ty.ndim == 2 else ty.transpose(2, 0, 1), disp[:, :, 1].T[:, :, None],
-                     out=np.empty(shape))
+    if tx.ndim == 2:  # every row at the trajectory's states (a robot alone, a recording): C order, each row's
+        shape = (len(disp),) + tx.shape  # sum along its own memory
+        dx = np.subtract(tx[None], disp[:, None, :, 0], out=np.empty(shape))
+        dy = np.subtract(ty[None], disp[:, None, :, 1], out=np.empty(shape))
+        weight = per_joint[:, None, :]
+    else:  # each row its own states (a round of robots): a joint's (rows, states) contiguous, summed plane by plane
+        shape = (per_joint.shape[1], len(disp), tx.shape[1])
+        dx = np.subtract(tx.transpose(2, 0, 1), disp[:, :, 0].T[:, :, None], out=np.empty(shape))
+        dy = np.subtract(ty.transpose(2, 0, 1), disp[:, :, 1].T[:, :, None], out=np.empty(shape))
+        weight = per_joint.T[:, :, None]
     dx *= dx
     dy *= dy
     dx += dy
     np.sqrt(dx, out=dx)
     np.minimum(dx, cap_px, out=dx)
-    dx *= per_joint.T[:, :, None]
-    return plane_sum(dx)
+    dx *= weight
+    return dx.sum(axis=2) if tx.ndim == 2 else plane_sum(dx)
 
 
 def plane_sum(planes: np.ndarray) -> np.ndarray:
     """``np.moveaxis(planes, 0, -1).sum(axis=-1)`` of (U, ...) planes, U < 128, the same bits: numpy's
     pairwise sum of a contiguous row (eight partial sums, then the rest one by one), done plane
     by plane. A sum along a short last axis costs numpy a loop per row (a third of :func:`costs`
-    for a round of robots); these are U - 1 whole-array additions."""
+    for a round of robots' gathered states); these are U - 1 whole-array additions (for one row,
+    or all rows at every state, the plain sum is as fast or faster: :func:`costs` keeps it there)."""
     u = len(planes)
     if u < 8:
         out = planes[0].copy() if u else np.zeros(planes.shape[1:])
