@@ -67,12 +67,18 @@ def test_own_rep_with_spurious_low_confidence_joints_flags_at_most_one_joint(cli
     assert all(len(names) <= MAX_FLAGGED for names in got.values()), got
 
 
-def test_with_the_joints_used_as_seen_the_same_reps_are_flagged() -> None:
-    """The rule is what keeps them clean: with no floor a 30 % x 3 level flags several joints."""
+@pytest.mark.parametrize("guarded", [False, True], ids=["floor alone", "floor and spike guard"])
+def test_with_the_joints_used_as_seen_the_same_reps_are_flagged(monkeypatch: pytest.MonkeyPatch, guarded: bool) -> None:
+    """A rule is what keeps them clean: with no floor and the spike guard's gate opened, a 30 % x 3
+    level flags several joints; with no floor the guard (gwr.spikes) catches them by their motion."""
+    import gwr.spikes
+    if not guarded:
+        monkeypatch.setattr(gwr.spikes, "SPIKE_SHARE", 1e9)
     clip = "cdc_half_squat_home"
     model = train_model(load(clip).rep_keypoints(1), GWRParams(min_confidence=0.0))
     rep = spurious_joints(load(clip).rep_keypoints(1, lead_in=LEAD_IN), 0.3, 3, seed=0)
-    assert len(model.score(rep, stamps=np.arange(len(rep)) / load(clip).fps).flagged) > MAX_FLAGGED
+    flagged = model.score(rep, stamps=np.arange(len(rep)) / load(clip).fps).flagged
+    assert (len(flagged) <= MAX_FLAGGED) is guarded, flagged
 
 
 @pytest.mark.parametrize("clip", OWN_REP_CLIPS[:2])
