@@ -20,6 +20,7 @@ height) has no bottom to continue.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -33,6 +34,7 @@ MIN_DROP_SHARE = 0.05  # of the trajectory's body height: hips that drop less ha
 CONTINUED = (0.5, 1.0)  # shares of the way to the person's depth the bottom is also continued
 _HIP = INDEX["MidHip"]
 _FEET = list(FEET)
+_LOWER = [_HIP, *_FEET]
 
 
 class Bottom:
@@ -49,6 +51,7 @@ class Bottom:
         self.slope = np.zeros(poses.shape[1:])  # (25, 2): each joint's move per px of extra depth
         self.direction = hips[deepest] / drop if drop > 0 else np.array([0.0, 1.0])
         self.drop_px, self.deepest_px = drop, np.inf
+        self._most_px = DEEPER_SHARE * drop
         if not drop > MIN_DROP_SHARE * float(poses[0, :, 1].max() - poses[0, :, 1].min()):
             return
         depth = hips @ self.direction  # (T,) px down the hips' way
@@ -60,18 +63,25 @@ class Bottom:
         self.slope = np.einsum("t,tjc->jc", d, poses[near] - feet[near, None]) / float(d @ d)
         self.deepest_px = float(depth[deepest]) + float((poses[0, _HIP] - feet[0]) @ self.direction)
 
+    @property
+    def _continues(self) -> bool:
+        """Whether the bottom is continued at all (a trajectory whose hips drop)."""
+        return math.isfinite(self.deepest_px)
+
     def extra(self, observed: np.ndarray) -> np.ndarray:
         """How much deeper (n,) px than the trajectory's bottom the hips of frames (n, 25, 2|3),
         scaled to its body height, are: 0 where not (or unseen), at most ``DEEPER_SHARE`` of its drop."""
         obs = np.asarray(observed, dtype=np.float64)
-        if not np.any(self.slope):
+        if not self._continues:
             return np.zeros(len(obs))
-        seen = obs[..., 2] > 0 if obs.shape[-1] == 3 else np.ones(obs.shape[:-1], bool)
-        feet = seen[:, _FEET]
-        count = feet.sum(axis=1)
-        centre = np.einsum("nj,njc->nc", feet, obs[:, _FEET, :2]) / np.maximum(count, 1)[:, None]
-        extra = (obs[:, _HIP, :2] - centre) @ self.direction - self.deepest_px
-        return np.where(seen[:, _HIP] & (count >= 2), np.clip(extra, 0.0, DEEPER_SHARE * self.drop_px), 0.0)
+        down = obs[..., :2] @ self.direction  # (n, 25) each joint's place along the hips' way down
+        if obs.shape[-1] == 2 or obs[:, _LOWER, 2].min() > 0:  # the hips and every foot point seen
+            extra = down[:, _HIP] - down[:, _FEET].sum(axis=1) / len(_FEET) - self.deepest_px
+            return np.clip(extra, 0.0, self._most_px)
+        seen = obs[..., 2] > 0
+        count = seen[:, _FEET].sum(axis=1)
+        extra = down[:, _HIP] - np.where(seen[:, _FEET], down[:, _FEET], 0.0).sum(axis=1) / np.maximum(count, 1)
+        return np.where(seen[:, _HIP] & (count >= 2), np.clip(extra - self.deepest_px, 0.0, self._most_px), 0.0)
 
     def continued(self, poses: np.ndarray, extra: np.ndarray) -> np.ndarray:
         """The trajectory's poses (k, n, 25, 2) for frames ``extra`` (n,) px deeper, continued
@@ -81,22 +91,35 @@ class Bottom:
 
 
 def least_errors(scorer: Callable[..., np.ndarray], observed: np.ndarray, poses: np.ndarray, bottom: Bottom,
-                 params: GWRParams, roll: float) -> np.ndarray:
+                 params: GWRParams, roll: float | np.ndarray) -> np.ndarray:
     """Per-joint errors (n, 25) of frames (n, 25, 3) against the nearest of their candidate poses
-    (k, n, 25, 2) of a trajectory (``scorer``: :func:`gwr.feedback.joint_errors`), and for the
-    frames deeper than its ``bottom`` of those continued to their depth; in one ``scorer`` call."""
+    (k, n, 25, 2) of a trajectory (``scorer``: :func:`gwr.feedback.joint_errors`; ``roll`` one or
+    one a frame), and for the frames deeper than its ``bottom`` of those continued to their depth."""
     k, n = poses.shape[:2]
-    extra = bottom.extra(observed)
-    deep = np.flatnonzero(extra)
-    more = bottom.continued(poses[:, deep], extra[deep])  # (m, d, 25, 2)
-    m = len(more) if deep.size else 0
-    errors = scorer(np.concatenate([observed] * k + [observed[deep]] * m),
-                    np.concatenate((poses.reshape(-1, *poses.shape[2:]), more[:m].reshape(-1, *poses.shape[2:]))),
-                    params, roll=roll)
-    least = np.fmin.reduce(errors[:k * n].reshape(k, n, -1), axis=0)
-    if m:
-        least[deep] = np.fmin(least[deep], np.fmin.reduce(errors[k * n:].reshape(m, deep.size, -1), axis=0))
+    rolls = np.broadcast_to(np.asarray(roll, dtype=np.float64), (n,))
+    errors = scorer(np.concatenate([observed] * k), poses.reshape(-1, *poses.shape[2:]), params,
+                    roll=np.concatenate([rolls] * k))
+    least = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+    deep, nearer = deeper_errors(scorer, observed, poses, bottom, params, rolls)
+    if deep.size:
+        least[deep] = np.fmin(least[deep], nearer)
     return least
 
 
-__all__ = ["BOTTOM_SHARE", "CONTINUED", "DEEPER_SHARE", "MIN_DROP_SHARE", "Bottom", "least_errors"]
+def deeper_errors(scorer: Callable[..., np.ndarray], observed: np.ndarray, poses: np.ndarray, bottom: Bottom,
+                  params: GWRParams, roll: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frames (indices) of ``observed`` (n, 25, 3) deeper than ``bottom``, and their least
+    errors (d, 25) against their candidate poses (k, n, 25, 2) continued to their depth (none:
+    empty); ``roll`` (n,). The live feedback adds these to the errors it already has."""
+    extra = bottom.extra(observed)
+    deep = np.flatnonzero(extra)
+    if not deep.size:
+        return deep, np.zeros((0, observed.shape[1]))
+    more = bottom.continued(poses[:, deep], extra[deep])  # (m, d, 25, 2)
+    m = len(more)
+    errors = scorer(np.concatenate([observed[deep]] * m), more.reshape(-1, *poses.shape[2:]), params,
+                    roll=np.concatenate([roll[deep]] * m))
+    return deep, np.fmin.reduce(errors.reshape(m, deep.size, -1), axis=0)
+
+
+__all__ = ["BOTTOM_SHARE", "CONTINUED", "DEEPER_SHARE", "MIN_DROP_SHARE", "Bottom", "deeper_errors", "least_errors"]

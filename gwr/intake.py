@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import N_JOINTS
+from gwr.depth import Bottom
 from gwr.live import RobotState
 from gwr.messages import MAX_DIMENSION, Pose, finite_number
 from gwr.phase import PhaseUpdate
@@ -113,6 +114,7 @@ class _Frame:
     raw: np.ndarray | None = None  # (25, 3) as received, in the model's frame (an enrolment records these)
     mode: str = "idle"  # the robot's mode when the pose arrived
     expected: np.ndarray | None = None  # trajectory followed (T, 25, 2); None: idle
+    bottom: Bottom | None = None  # its bottom continued (gwr.depth); None: nothing selected yet
     phase: float = 0.0  # where along it this pose is
     roll: float = 0.0
     scale: float = 1.0

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import JOINTS
+from gwr.depth import Bottom
 from gwr.feedback import body_scale, joint_thresholds, red_joints, sequence_roll
 from gwr.filters import (
     OneEuroFilter,
@@ -74,9 +75,11 @@ class Followed:
     expected: np.ndarray  # (T, 25, 2) px
     reference: PhaseReference
     in_motion: bool = field(init=False)  # its first step is already on the way down
+    bottom: Bottom = field(init=False)  # its bottom continued, for a person who goes deeper
 
     def __post_init__(self) -> None:
         self.in_motion = starts_in_motion(self.expected, self.reference.fps)
+        self.bottom = Bottom(self.expected)
 
 
 @dataclass

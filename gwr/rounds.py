@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from gwr.body25 import JOINTS, N_JOINTS
+from gwr.depth import deeper_errors
 from gwr.feedback import red_joints, rescale
 from gwr.filters import filter_many
 from gwr.intake import _Frame, fast_poses
@@ -192,7 +193,7 @@ class PoseRounds:
                               else self.model.reference_poses(st.exercise))
             return False
         # a snapshot: a later pose of the same batch may see another selection
-        frame.expected, frame.user = st.followed.expected, st.selection.user
+        frame.expected, frame.bottom, frame.user = st.followed.expected, st.followed.bottom, st.selection.user
         frame.roll, frame.scale, frame.thresholds = st.roll, st.scale, st.thresholds
         frame.phase = st.tracker.phase
         return frame.usable
@@ -251,10 +252,18 @@ class PoseRounds:
             expected = np.empty((k, n, N_JOINTS, 2))
             for rows in groups:
                 expected[:, rows] = interpolate(active[rows[0]].expected, phases[:, rows])
-        roll = np.array([f.roll for f in active] * k)
+        rolls = np.array([f.roll for f in active])
         errors = self.scorer(np.concatenate([obs] * k), expected.reshape((-1,) + expected.shape[2:]), self.params,
-                             roll=roll)
+                             roll=np.tile(rolls, k))
         errors = np.fmin.reduce(errors.reshape(k, n, -1), axis=0)
+        for rows in groups:  # a person deeper than the trajectory's bottom: as the rep verdict judges it
+            tracked = [i for i in rows if active[i].bottom is not None]  # (not before the selection)
+            if tracked:
+                deep, nearer = deeper_errors(self.scorer, obs[tracked], expected[:, tracked], active[tracked[0]].bottom,
+                                             self.params, rolls[tracked])
+                if deep.size:
+                    at = np.asarray(tracked)[deep]
+                    errors[at] = np.fmin(errors[at], nearer)
         red = red_joints(errors, self.params, stack_rows([self._default_thresholds() if f.thresholds is None
                                                           else f.thresholds for f in active]))
         present = ~np.isnan(errors)

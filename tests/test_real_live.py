@@ -37,8 +37,15 @@ class _Clock:
 
 def live_reps(model: SubnodeGWR, keypoints: np.ndarray) -> list[dict[str, Any]]:
     """The ``rep_done`` events of one session that sees ``keypoints`` (n, 25, 3) at 30 fps."""
-    bus, events, clock = InMemoryBus(), [], _Clock()
+    return [e for e in live_session(model, keypoints)[0] if e.get("event") == "rep_done"]
+
+
+def live_session(model: SubnodeGWR, keypoints: np.ndarray) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The events and the ``feedback`` messages (one a pose: what the tablet draws) of one session
+    that sees ``keypoints`` (n, 25, 3) at 30 fps."""
+    bus, events, feedback, clock = InMemoryBus(), [], [], _Clock()
     bus.subscribe("coach/r/events", lambda _k, payload: events.append(payload))
+    bus.subscribe("coach/r/feedback", lambda _k, payload: feedback.append(payload))
     service = FeedbackService(bus, model, ["r"], clock=clock, threaded=False).start()
     try:
         service._control("r", {"cmd": "start"})
@@ -49,7 +56,7 @@ def live_reps(model: SubnodeGWR, keypoints: np.ndarray) -> list[dict[str, Any]]:
     finally:
         service.close()
         bus.close()
-    return [e for e in events if e.get("event") == "rep_done"]
+    return events, feedback
 
 
 def live_against_clean(name: str, derive: Callable[[np.ndarray], np.ndarray]) -> tuple[dict[str, Any], dict[str, Any]]:

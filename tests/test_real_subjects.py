@@ -109,6 +109,28 @@ def test_live_a_deeper_next_rep_flags_no_arms_and_an_arm_error_there_still_is(re
     assert set(done["flagged"]) == set(ARMS), done["flagged"]
 
 
+@pytest.mark.parametrize("rep", [2, 3])
+def test_live_the_tablet_shows_a_deeper_reps_arms_green_and_an_arm_error_there_red(rep: int) -> None:
+    """The per-frame verdict the tablet draws judges a deeper frame as the rep verdict does
+    (:func:`gwr.depth.deeper_errors` in :mod:`gwr.rounds`): s06's deeper frames had an arm red in
+    10 of their 12-13 frames; with the elbows and wrists 15 px lower there, 11-12 still are."""
+    from controller.commands.train import train_model
+    from gwr.params import GWRParams
+    from tests.test_real_live import live_session
+    clip = load("uiprmd_deep_squat_s06")
+    model = train_model(clip.rep_keypoints(1), GWRParams())
+    attempt = clip.rep_keypoints(rep, lead_in=LEAD_IN, tail=LEAD_IN)
+    attempt = np.concatenate([np.repeat(attempt[:1], 60, axis=0), attempt])
+    deeper = _hips_over_feet(attempt) > _hips_over_feet(clip.rep_keypoints(1)).max()
+    arms = [JOINTS.index(j) for j in ARMS]
+    for lower_px in (0.0, 15.0):
+        moved = attempt.copy()
+        moved[np.ix_(deeper, arms, [1])] += lower_px
+        _, feedback = live_session(model, moved)
+        red = np.array([[f["joint_red"][j] for j in arms] for f in feedback]).any(axis=1)[deeper]
+        assert (red.sum() == 0) if lower_px == 0.0 else (red.mean() >= 0.8), (lower_px, red)
+
+
 # An "incorrect" squat that stays shallow (hip drop under half the correct one's) turns back before
 # the trajectory's deepest step: a rep not deep enough (gwr.reps: RepSpan.depth), judged against the
 # trajectory's bottom (subjects 7 and 10's rep 1; before, "no complete rep found" and nothing scored).
