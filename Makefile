@@ -36,6 +36,7 @@ test: $(STAMP) system-deps
 bench: $(STAMP)
 	$(PY) bench/bench_gwr.py
 	$(PY) bench/bench_service.py
+	$(PY) bench/bench_latency_ab.py
 	$(PY) bench/bench_pose_path.py
 	$(PY) bench/bench_scaling.py
 	$(PY) bench/bench_pose.py
