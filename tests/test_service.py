@@ -566,11 +566,14 @@ def test_robots_are_independent(bus: InMemoryBus, service: FeedbackService, cloc
 
 
 def test_threaded_worker_batches_robots_and_keeps_each_robot_s_order(model: SubnodeGWR, clock: Clock) -> None:
+    """Eight robots sending at once from their own threads, each stamping with its own camera's
+    clock (a clock shared by the senders gave a robot whose thread the others starved stamp gaps of
+    4-7 s inside a rep under load, and a third rep)."""
     bus = InMemoryBus()
     robots = [f"r{i}" for i in range(8)]
     try:
         with FeedbackService(bus, model, robots, clock=clock, threaded=True) as svc:
-            fleet = [Robot(bus, r, clock) for r in robots]
+            fleet = [Robot(bus, r, Clock()) for r in robots]
             for robot in fleet:
                 assert robot.control(cmd="start")["ok"]
             frames = performance("01", "correct", 2)
