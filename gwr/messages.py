@@ -110,9 +110,8 @@ class Feedback:
     tempo: float
 
     def to_dict(self) -> dict[str, Any]:
-        return {"seq": self.seq, "frame": self.frame, "joint_error_px": self.joint_error_px,
-                "joint_red": self.joint_red, "flagged": self.flagged, "d_pose_px": self.d_pose_px,
-                "rep": self.rep, "phase": self.phase, "tempo": self.tempo}
+        return feedback_dict(self.seq, self.frame, self.joint_error_px, self.joint_red, self.flagged,
+                             self.d_pose_px, self.rep, self.phase, self.tempo)
 
     @classmethod
     def from_dict(cls, data: Any) -> "Feedback":
@@ -134,6 +133,14 @@ class Feedback:
             rep=_number(data, "rep", integer=True), phase=_number(data, "phase"),
             tempo=_number(data, "tempo"),
         )
+
+
+def feedback_dict(seq: int, frame: int, joint_error_px: list[float | None], joint_red: list[bool],
+                  flagged: list[str], d_pose_px: float, rep: int, phase: float, tempo: float) -> dict[str, Any]:
+    """:meth:`Feedback.to_dict` of these fields without the object: the service publishes one a pose
+    (thousands a second for a fleet), where the dataclass cost three times the dict alone."""
+    return {"seq": seq, "frame": frame, "joint_error_px": joint_error_px, "joint_red": joint_red,
+            "flagged": flagged, "d_pose_px": d_pose_px, "rep": rep, "phase": phase, "tempo": tempo}
 
 
 @dataclass

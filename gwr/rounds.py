@@ -33,7 +33,14 @@ from gwr.live import (
     RobotState,
     rep_verdicts,
 )
-from gwr.messages import EnrollmentDone, Feedback, MessageError, Pose, RepDone, Selected
+from gwr.messages import (
+    EnrollmentDone,
+    MessageError,
+    Pose,
+    RepDone,
+    Selected,
+    feedback_dict,
+)
 from gwr.phase import PhaseReference, interpolate, track_many
 from gwr.phase_kernels import prepare_many
 from gwr.poses import drop_unreliable
@@ -325,14 +332,11 @@ class PoseRounds:
         st, u = f.state, f.update
         n_steps = len(f.expected)
         tempo = u.tempo if u is not None else 0.0
-        message = Feedback(
-            seq=f.pose.seq, frame=st.rep_frame if u is not None and u.in_rep else 0,
-            joint_error_px=rounded if complete else [None if math.isnan(e) else e for e in rounded],
-            joint_red=joint_red, flagged=list(compress(JOINTS, joint_red)),
-            d_pose_px=round(d, 3), rep=f.reps,
-            phase=round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4),
-            tempo=round(tempo, 4),
-        ).to_dict()
+        message = feedback_dict(
+            f.pose.seq, st.rep_frame if u is not None and u.in_rep else 0,
+            rounded if complete else [None if math.isnan(e) else e for e in rounded],
+            joint_red, list(compress(JOINTS, joint_red)), round(d, 3), f.reps,
+            round(min(max(f.phase / max(n_steps - 1, 1), 0.0), 1.0), 4), round(tempo, 4))
         keys = self._keys.get(st.robot)
         if keys is None:
             return  # removed meanwhile
