@@ -172,7 +172,8 @@ class PoseRounds:
     def _frames(self, arrived: list[tuple[RobotState, Pose, np.ndarray, float]]) -> list[_Frame]:
         """The round's valid poses (:meth:`_parse`, distinct robots) as frames: the estimator's
         guesses dropped, the sides it swapped put back, its spikes taken as missing
-        (:mod:`gwr.spikes`) and the person's presence judged for all at once (row by row the numbers of one pose alone; these ran per pose, 15-20 us of a fleet's)."""
+        (:mod:`gwr.spikes`) and the person's presence judged for all at once (row by row the
+        numbers of one pose alone; these ran per pose, 15-20 us of a fleet's)."""
         if not arrived:
             return []
         kps = drop_unreliable(stack_rows([a[2] for a in arrived]), self.params.min_confidence)  # missing now

@@ -40,9 +40,9 @@ class SpikeGuard:
     """One person's poses with spiked joints taken as missing, frame by frame (module docstring).
 
     ``position``, ``velocity`` (25, 2) where each joint was last taken and how fast it moved then
-    (px, px/s), ``stamp`` (25,) when (None: all at the last frame's); ``wobble`` (25,) its running mean misprediction in px, of
-    ``samples`` steps; ``held`` (25,) frames refused in a row. ``refused`` counts the joints taken
-    as missing."""
+    (px, px/s), ``stamp`` (25,) when (None: all at the last frame's); ``wobble`` (25,) its running
+    mean misprediction in px, of ``samples`` steps; ``held`` (25,) frames refused in a row;
+    ``height`` the body's (px, :func:`_height`). ``refused`` counts the joints taken as missing."""
 
     def __init__(self) -> None:
         self.position = np.zeros((25, 2))
@@ -142,9 +142,9 @@ def _gate(height: float | np.ndarray, wobble: np.ndarray, dt: float | np.ndarray
 
 def despike_many(guards: list[SpikeGuard], keypoints: np.ndarray, stamps: list[float]) -> list[np.ndarray]:
     """:meth:`SpikeGuard.update` of each guard's frame ``keypoints[i]`` (n, 25, 3), or a list of
-    them, at ``stamps[i]`` (distinct guards, one per robot of a round): the usual pose's test worked out for all at once
-    (the same numbers), the others decided one by one. A usual pose's result is its row of
-    ``keypoints``, a view."""
+    them, at ``stamps[i]`` (distinct guards, one per robot of a round): the usual pose's test
+    worked out for all at once (the same numbers), the others decided one by one. A usual pose's
+    result is its row of ``keypoints``, a view."""
     if len(guards) == 1:
         return [guards[0].update(keypoints[0], stamps[0])]
     keypoints = np.asarray(keypoints)  # the rows of a round (a list of (25, 3) after gwr.swaps)
