@@ -4,7 +4,8 @@ A part's joints are measured from their origin — the legs from the feet (found
 misplaced ankle does not move the hips), the trunk from the hips, each arm from its shoulder, the
 head from the neck — as their *displacement from the person's own standing pose*. Displacements
 cancel most of a body's proportions; measuring a part from its parent keeps an upstream error
-(knees that do not bend) from moving every part downstream of it.
+(knees that do not bend) from moving every part downstream of it. A joint the person's standing
+pose lacks (the estimator missed it there) is measured in no frame.
 """
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
 
     The legs are measured from the feet (where the feet moved, robustly: a misplaced ankle does
     not move the hips), the trunk from the hips, the arms from their shoulder, the head from the
-    neck. NaN where the joint or its origin is missing.
+    neck. NaN where the joint or its origin is missing, in the pose or in the standing pose.
     """
     poses = np.asarray(poses, dtype=np.float64)
     standing = np.asarray(standing, dtype=np.float64)
@@ -70,6 +71,8 @@ def part_displacement(poses: np.ndarray, standing: np.ndarray) -> np.ndarray:
     anchor[:, ON_FEET] = feet[:, None]
     s_anchor = np.einsum("jk,kc->jc", ANCHOR, standing[:, :2])
     disp = (xy[:, JOINT] - anchor) - (standing[JOINT, :2] - s_anchor)
+    if standing.shape[-1] == 3:  # a joint the standing pose lacks has no displacement to measure
+        present = present & (standing[:, 2] > 0)
     ok = present[:, JOINT] & np.all(present[:, None, :] | ~ANCHOR_USED, axis=-1)
     disp = np.where(ok[..., None], disp, np.nan)
     return disp.reshape(poses.shape[:-2] + disp.shape[-2:])
@@ -89,6 +92,9 @@ class PartObserver:
         st = np.asarray(standing, dtype=np.float64)
         self.standing = st
         self._st_xy = st[:, :2]
+        # a joint the standing pose lacks (the estimator missed it there) is measured in no frame
+        self._st_seen = st[:, 2] > 0 if st.shape[1] == 3 else np.ones(len(st), bool)
+        self._st_whole = bool(self._st_seen.all())
         self._st_local = np.where(ON_FEET[:, None], st[JOINT, :2], st[JOINT, :2] - st[ANCHOR_OF, :2])
 
     def displacement(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,14 +127,18 @@ def measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.nd
     o = observers[0]
     if len(observers) == 1 or all(other is o for other in observers):  # one person's frames: its arrays, broadcast
         st_xy, local, scale, part_range = o._st_xy, o._st_local, o.scale, o.part_range
+        st_seen = None if o._st_whole else o._st_seen
     else:
         st_xy = stack_rows([o._st_xy for o in observers])
+        st_seen = None if all(o._st_whole for o in observers) else stack_rows([o._st_seen for o in observers])
         local = stack_rows([o._st_local for o in observers])
         scale = np.array([o.scale for o in observers])[:, None, None]
         part_range = stack_rows([o.part_range for o in observers])
     m = len(keypoints)
     xy = keypoints[..., :2]
     present = keypoints[..., 2] > 0
+    if st_seen is not None:  # a joint some standing pose lacks
+        present &= st_seen
     # every joint seen (the usual frame): the masks and counts are known, the same numbers
     whole = np.count_nonzero(present) == present.size
     if whole:
@@ -157,6 +167,38 @@ def measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple[np.nd
         count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
         moved = np.add.reduceat(norm * seen, PART_START, axis=1) / np.maximum(count, 1)
     return disp, seen, np.minimum(moved / part_range, 1.0), count
+
+
+def frame_intervals(stamps: np.ndarray, fps: float, max_gap_s: float) -> np.ndarray:
+    """Seconds (n,) from each frame to the one before (0 for the first), as the tracker's clock
+    counts them: a stamp that repeats, goes back or jumps past ``max_gap_s`` is one frame at ``fps``."""
+    t = np.asarray(stamps, dtype=np.float64)
+    dt = np.diff(t, prepend=t[:1])
+    dt[1:] = np.where((dt[1:] > 0.0) & (dt[1:] <= max_gap_s), dt[1:], 1.0 / fps)
+    return dt
+
+
+def held_departure(departure: np.ndarray, dt: np.ndarray, rate: float,
+                   start: np.ndarray | None = None) -> np.ndarray:
+    """Each part's departure (n, P) held at the furthest it has reached, falling back by at most
+    ``rate`` (share of the part's range a second) over ``dt`` (n,) seconds since each frame's
+    previous; ``start`` (P,) is the held value before the first frame (none: the first frame's own).
+
+    A part weighs by how far it moved from standing (:mod:`gwr.phase`). On the way up the
+    parts that went down with the squat come back towards standing, while a part in error may
+    not: a trunk that an estimator bends because the arms never rose (MediaPipe places the
+    shoulders lower with the arms hanging) still reads as far from standing, and would outweigh
+    the legs that say how far up the person is. Held, a part keeps the say it earned at the
+    bottom for the time a rep takes to come back up. Causal: the live
+    tracker holds it frame by frame with the same rule,
+    ``h_t = max(d_t, h_{t-1} - rate dt_t)`` = ``max_{s<=t} (d_s + rate T_s) - rate T_t``.
+    """
+    d = np.asarray(departure, dtype=np.float64)
+    clock = np.cumsum(dt)[:, None] * rate
+    lifted = d + clock
+    if start is not None:
+        lifted[0] = np.maximum(lifted[0], np.asarray(start, dtype=np.float64) - rate * dt[0] + clock[0])
+    return np.maximum(np.maximum.accumulate(lifted, axis=0) - clock, d)
 
 
 def _weighted(w: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -23,7 +23,10 @@ step), causally for the live service (:meth:`PhaseTracker.update`) and offline f
   that do not bend) from moving every part downstream. Each joint's cost is capped
   (``cap_px``), so a part in error adds a constant, not a pull; and each part counts by how far
   it has moved from standing (its share of the trajectory's range of that part, at least
-  ``weight_floor``): a part that stays at standing while others move is the part in error.
+  ``weight_floor``), held at the furthest it reached and falling back by at most ``hold_rate``
+  of its range a second (:func:`gwr.parts.held_departure`): a part that stays at standing while
+  others move is the part in error, and one that went down with the squat keeps its say on the
+  way up, against a part in error that never comes back.
   Knees that do not bend therefore read as a legs error half-way down, not as "still
   standing"; arms that do not rise as an arms error;
 - **decoding**: live, the forward (filtering) posterior, its maximum refined to a fraction of a
@@ -40,7 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -50,12 +53,14 @@ from gwr.parts import (
     MEMBERS,
     PART,
     PartObserver,
+    frame_intervals,
+    held_departure,
     measure,
     part_displacement,
 )
 from gwr.phase_kernels import costs, joint_weights, kinds, move, spread_beliefs, viterbi
 from gwr.refine import refine_many, window_costs
-from gwr.reps import RepCounter, RepSpan
+from gwr.reps import RepCounter, RepSpan, excursion_tempo
 from gwr.rows import stack_rows
 
 logger = logging.getLogger(__name__)
@@ -82,12 +87,13 @@ class PhaseParams:
     close_fraction: float = 0.5
     rest_s: float = 0.3
     max_gap_s: float = 1.0
+    hold_rate: float = 1.0
     shallow_fraction: float = 0.35
 
     def check(self) -> "PhaseParams":
         if not isinstance(self.substeps, int) or not 1 <= self.substeps <= 16:
             raise ValueError(f"substeps={self.substeps!r} must be an integer in 1..16")
-        for name in ("max_tempo", "sigma_px", "cap_px", "max_gap_s", "min_range_px", "rest_s"):
+        for name in ("max_tempo", "sigma_px", "cap_px", "max_gap_s", "min_range_px", "rest_s", "hold_rate"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
         for name in ("weight_floor", "p_wrap", "p_restart"):
@@ -297,6 +303,7 @@ class PhaseTracker:
         self._belief = np.zeros(reference.n_states)
         self._belief[reference._start_region] = 1.0 / len(reference._start_region)
         self._spread: tuple[np.ndarray, np.ndarray] | None = None  # prepare_many's, for the next frame
+        self._held = np.zeros(len(reference.part_range))  # each part's held departure (gwr.parts.held_departure)
 
     @property
     def reps(self) -> int:
@@ -363,6 +370,11 @@ def _track_group(trackers: list[PhaseTracker], keypoints: np.ndarray, stamps: li
     p, states, n = ref0.params, ref0.states, ref0.n_states
     bands = [t._tick(s) for t, s in zip(trackers, stamps)]
     disp, seen, departure, count = measure(keypoints, [t.observer for t in trackers])
+    # each part's departure held (gwr.parts.held_departure), one frame of it
+    fall = np.array([t._dt for t in trackers])[:, None] * p.hold_rate
+    departure = np.maximum(departure, stack_rows([t._held for t in trackers]) - fall)
+    for t, held in zip(trackers, departure):
+        t._held = held
     one = len(trackers) == 1
     shared = one or all(r is ref0 for r in refs)  # one trajectory: its masks for every row, unstacked
     if all(t._spread is not None for t in trackers):  # worked out after the last frame's feedback
@@ -441,6 +453,7 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
     disp, seen, departure = PartObserver(standing, scale, ref.part_range).displacements(kp)
+    departure = held_departure(departure, frame_intervals(t, ref.fps, ref.params.max_gap_s), ref.params.hold_rate)
     if around is None:
         costs, first = ref.costs(disp, seen, departure), ref._start_region
     else:
@@ -462,13 +475,16 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     for span in counter.spans:
         in_rep[span.start_frame:span.end_frame + 1] = True
     cost = costs[np.arange(n), path]
-    shallow = [s for s in counter.spans if s.depth < 1.0]
-    if shallow:
+    spans = list(counter.spans)
+    if any(s.depth < 1.0 for s in spans):
         phase = phase.copy()
-        for span in shallow:
-            rows = slice(span.start_frame, span.end_frame + 1)
-            phase[rows] = ref.deepened(kp[rows], standing, scale)
-    return Alignment(phase, counter.spans, in_rep, cost)
+        for k, span in enumerate(spans):
+            if span.depth < 1.0:  # a rep turned back short: judged, and timed, by how far the person went
+                rows = slice(span.start_frame, span.end_frame + 1)
+                phase[rows] = ref.deepened(kp[rows], standing, scale)
+                tempo = excursion_tempo(ref, ref.departures(disp[rows], seen[rows]), t[rows])
+                spans[k] = replace(span, tempo=span.tempo if tempo is None else tempo)
+    return Alignment(phase, spans, in_rep, cost)
 
 
 def refine(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray, stamps: np.ndarray,

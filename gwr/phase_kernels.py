@@ -29,16 +29,21 @@ from gwr.rows import stack_rows
 def joint_weights(seen: np.ndarray, departure: np.ndarray, informative: np.ndarray,
                   weight_floor: float, count: np.ndarray | None = None) -> np.ndarray:
     """(m, J) each joint's share of the cost: its part's weight (by how far it moved from standing,
-    at least ``weight_floor``; 0 for a part that tells nothing, ``informative`` (m, P) or (1, P))
-    over the part's seen joints, the weights summing to 1 (all 0 when nothing weighs). ``count``
-    (m, P): the seen joints of each part, when the caller has them (:func:`gwr.parts.measure`)."""
+    at least ``weight_floor``; 0 for a part that tells nothing, ``informative`` (m, P) or (1, P)),
+    the same for every seen joint of the part, the shares summing to 1 (all 0 when nothing
+    weighs). ``count`` (m, P): the seen joints of each part, when the caller has them
+    (:func:`gwr.parts.measure`).
+
+    Every seen joint of a moving part counts the same: a part with more joints has more say. Split
+    evenly by part, a shoulder counted for 1/3 of the trunk's vote and a hip for 1/5 of the legs',
+    and a trunk an estimator bends (MediaPipe's shoulders sit lower with the arms hanging) held
+    the phase at the bottom against the legs coming up."""
     if count is None:
         count = np.add.reduceat(seen.astype(np.float64), PART_START, axis=1)
     whole = np.count_nonzero(seen) == seen.size  # every joint seen: every count >= 1, the masks change no number
     weight = np.where(informative if whole else (count > 0) & informative, np.maximum(departure, weight_floor), 0.0)
-    total = weight.sum(axis=1, keepdims=True)
-    share = np.divide(weight, (count if whole else np.maximum(count, 1)) * total, out=np.zeros(weight.shape),
-                      where=~(total <= 0))
+    total = (weight * count).sum(axis=1, keepdims=True)
+    share = np.divide(weight, total, out=np.zeros(weight.shape), where=~(total <= 0))
     return share[:, PART] if whole else share[:, PART] * seen
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from gwr.parts import PartObserver, displacements
+from gwr.parts import PartObserver, displacements, frame_intervals, held_departure
 from gwr.phase_kernels import viterbi
 
 
@@ -53,8 +53,13 @@ def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np
         costs = np.full((len(kp), ref.n_states), np.inf)
         if len(kp):
             # each rep's displacements from its person's origin (row by row: the same bits as all at once)
-            measured = [displacements(k, [PartObserver(standings[i], scales[i], ref.part_range)] * len(k))
-                        for i, k in zip(reps, kps) if len(k)]
+            measured = []
+            for i, k in zip(reps, kps):
+                if len(k):
+                    observer = PartObserver(standings[i], scales[i], ref.part_range)
+                    disp, seen, departure = displacements(k, [observer] * len(k))
+                    dt = frame_intervals(stamps[i], ref.fps, ref.params.max_gap_s)
+                    measured.append((disp, seen, held_departure(departure, dt, ref.params.hold_rate)))
             disp, seen, departure = (np.concatenate(parts) for parts in zip(*measured))
             costs = window_costs(ref, disp, seen, departure, around, window_steps)
         bounds = np.cumsum([0] + [len(k) for k in kps])

@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 logger = logging.getLogger(__name__)
 
 
@@ -82,7 +84,7 @@ class RepCounter:
         if not self.in_rep:
             if ref.leave_step < phase < ref.return_step and self._first_frame < 0:
                 self._first_frame = frame
-            if phase <= ref.leave_step:
+            if phase <= ref.leave_step or phase >= ref.return_step:  # standing, at either end
                 self._first_frame = -1
             if ref.start_step <= phase < ref.return_step and (self._prev is None or self._prev[0] < ref.start_step):
                 self.in_rep, started, self._rest, self._deepest, self._t_deepest = True, True, None, phase, stamp
@@ -155,3 +157,43 @@ class RepCounter:
     @property
     def tempo(self) -> float:
         return self.spans[-1].tempo if self.spans else 0.0
+
+
+TIMED_SHARE = 0.8  # a shallow rep is timed to where it reaches this share of its own deepest
+
+
+def excursion_tempo(ref: Any, away: np.ndarray, times: np.ndarray) -> float | None:
+    """The tempo of a rep turned back short of the deepest step, seen whole (offline): the person's
+    own way down, from where they pass ``leave_fraction`` of the trajectory's excursion to where
+    they reach ``TIMED_SHARE`` of their own deepest, against the expert's time between the steps
+    where the trajectory is as far.
+
+    ``away`` (n,) the rep's frames' shares of the trajectory's excursion
+    (:meth:`gwr.phase.PhaseReference.departures`), ``times`` (n,) seconds. The path's own steps
+    time such a rep poorly: turned back after a few steps it holds or lags by a step or two, and
+    a few steps over a few frames is no ratio. The turn itself is left out, as the keypoint
+    filter rounds it off. None when the frames do not show the way down.
+    """
+    away = np.asarray(away, dtype=np.float64)
+    if not np.isfinite(away).any():
+        return None
+    deepest = int(np.nanargmax(away))
+    low, high = ref.params.leave_fraction, TIMED_SHARE * float(away[deepest])
+    if high <= low:
+        return None
+    t_low, t_high = (_crossing(away[:deepest + 1], times[:deepest + 1], level) for level in (low, high))
+    if t_low is None or t_high is None or not t_high > t_low:
+        return None
+    steps = np.interp([low, high], ref._down, ref.states[: ref._peak + 1])
+    return float((steps[1] - steps[0]) / ref.fps / (t_high - t_low))
+
+
+def _crossing(away: np.ndarray, times: np.ndarray, level: float) -> float | None:
+    """When ``away`` (n,) last rose through ``level`` (interpolated between frames), or None."""
+    below = np.flatnonzero(np.nan_to_num(away[:-1], nan=np.inf) < level)
+    below = below[np.nan_to_num(away[below + 1], nan=-np.inf) >= level]
+    if not below.size:
+        return None
+    i = int(below[-1])
+    a, b = away[i], away[i + 1]
+    return float(times[i] + (times[i + 1] - times[i]) * (level - a) / (b - a))

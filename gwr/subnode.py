@@ -392,7 +392,12 @@ class SubnodeGWR(GrowingNetwork):
             rep = best_rep(alignment)
             # subnodes are whole poses: a joint the estimator missed for a few frames is filled in time
             complete = fill_missing(rec.keypoints, times=rec.times)
-            standing = fill_missing(rec.standing[None])[0]
+            # a joint the estimator missed in every still frame (a wrist hanging by the hip) is
+            # taken as it was filled in time there, not left at the image's corner
+            standing = rec.standing.copy()
+            gap = standing[:, 2] <= 0
+            standing[gap] = complete[rec.standing_frame, gap]
+            standing = fill_missing(standing[None])[0]
             if size != 1.0:
                 complete, standing = rescale(complete, 1.0 / size), rescale(standing, 1.0 / size)
             poses = steps_from_rep(alignment, rep, complete, rec.times, standing, parent, scale * size,

@@ -65,11 +65,25 @@ def plain_viterbi(ref: PhaseReference, costs: np.ndarray, t: np.ndarray, first: 
     return path
 
 
+def plain_costs(ref: PhaseReference, disp: np.ndarray, seen: np.ndarray, departure: np.ndarray,
+                stamps: np.ndarray) -> np.ndarray:
+    """Every frame's cost at every state, each part's departure held frame by frame, as the live
+    tracker holds it: the furthest reached, falling back by at most hold_rate a second."""
+    p = ref.params
+    held = np.empty_like(departure)
+    for i in range(len(departure)):
+        dt = stamps[i] - stamps[i - 1] if i else 0.0
+        dt = dt if i == 0 or 0.0 < dt <= p.max_gap_s else 1.0 / ref.fps
+        held[i] = departure[i] if i == 0 else np.maximum(departure[i], held[i - 1] - p.hold_rate * dt)
+    return ref.costs(disp, seen, held)
+
+
 def test_the_offline_alignment_is_the_plain_viterbi_path() -> None:
     ref = PhaseReference(generate(EXPERT, "correct")[..., :2])
     perf = perform(EXPERT, "arms", VARIANTS["everything"], seed=2)
     got = align(ref, perf.keypoints, perf.keypoints[0], perf.stamps)
-    costs = ref.costs(*PartObserver(perf.keypoints[0], 1.0, ref.part_range).displacements(perf.keypoints))
+    costs = plain_costs(ref, *PartObserver(perf.keypoints[0], 1.0, ref.part_range).displacements(perf.keypoints),
+                        perf.stamps)
     expected = ref.states[plain_viterbi(ref, costs, perf.stamps, ref._start_region)]
     assert np.array_equal(got.phase, expected)
     assert len(got.reps) == 3
@@ -93,7 +107,7 @@ def test_a_rep_refined_in_its_windows_is_the_plain_viterbi_over_the_masked_grid(
         if trial == 4:
             around[::7], around[1], around[2] = np.nan, 1e30, -50.0
         got = refine(ref, kp[sl], standing, stamps[sl], 0.95, around, window_steps=window_steps)
-        full = ref.costs(*displacements(kp[sl], [observer] * len(kp[sl])))
+        full = plain_costs(ref, *displacements(kp[sl], [observer] * len(kp[sl])), stamps[sl])
         costs = np.where(np.abs(ref.states[None] - around[:, None]) <= window_steps, full, np.inf)
         expected = ref.states[plain_viterbi(ref, costs, stamps[sl], np.flatnonzero(np.isfinite(costs[0])))]
         assert np.array_equal(got, expected), (trial, window_steps)
@@ -178,13 +192,15 @@ def plain_measure(keypoints: np.ndarray, observers: list[PartObserver]) -> tuple
     o = observers[0]
     if all(other is o for other in observers):
         st_xy, local, scale, part_range = o._st_xy, o._st_local, o.scale, o.part_range
+        st_seen = o.standing[:, 2] > 0
     else:
         st_xy = np.stack([o._st_xy for o in observers])
+        st_seen = np.stack([o.standing[:, 2] > 0 for o in observers])
         local = np.stack([o._st_local for o in observers])
         scale = np.array([o.scale for o in observers])[:, None, None]
         part_range = np.stack([o.part_range for o in observers])
     xy = keypoints[..., :2]
-    present = keypoints[..., 2] > 0
+    present = (keypoints[..., 2] > 0) & st_seen  # a joint the standing pose lacks is measured nowhere
     feet = present & _FOOT
     w = np.where((feet.sum(axis=1) >= 2)[:, None], feet, present).astype(np.float64)
     d = xy - st_xy
@@ -308,10 +324,12 @@ def test_joint_weights_of_frames_with_every_joint_seen_are_the_plain_ones(missin
     _, seen, departure, count = measure(kp, [PartObserver(kp[0], 1.0, ref.part_range)] * len(kp))
     informative = np.broadcast_to(ref.informative, departure.shape)
     weight = np.where((count > 0) & informative, np.maximum(departure, 0.02), 0.0)
-    total = weight.sum(axis=1, keepdims=True)
-    share = np.divide(weight, np.maximum(count, 1) * total, out=np.zeros_like(weight), where=~(total <= 0))
+    total = (weight * count).sum(axis=1, keepdims=True)  # every seen joint of a part weighs its part's weight
+    share = np.divide(weight, total, out=np.zeros_like(weight), where=~(total <= 0))
     expected = share[:, PART] * seen
-    assert np.array_equal(joint_weights(seen, departure, ref.informative[None], 0.02, count), expected)
+    got = joint_weights(seen, departure, ref.informative[None], 0.02, count)
+    assert np.array_equal(got, expected)
+    assert np.allclose(got.sum(axis=1)[total[:, 0] > 0], 1.0)
     assert np.array_equal(joint_weights(seen, departure, informative, 0.02), expected)
     assert np.array_equal(np.add.reduceat(seen.astype(np.float64), PART_START, axis=1), count)
 
