@@ -46,10 +46,10 @@ from gwr.params import GWRParams
 from gwr.poses import fill_missing
 from gwr.scoring import SequenceScore
 from gwr.subnode import SubnodeGWR
-from sim.sources import Observations, Protocol, Source
 from sim.dtw_baseline import dtw_tables
 from sim.lifelike_eval import lifelike_table
-from sim.scoring import judge, learn
+from sim.scoring import judge, learn, learn_rule
+from sim.sources import Observations, Protocol, Source
 from sim.tables import joint_accuracy, per_joint, summarise, view_summary
 
 logger = logging.getLogger(__name__)
@@ -57,6 +57,7 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[int], None]
 GAMMA_TABLE2_HORIZON = 5
 ARCHITECTURES: tuple[str, ...] = ("Gamma-GWR", "Episodic-GWR", "Subnode-GWR")
+MOVING_FACTOR = 2.0  # a joint moves in the rep past this many d_t,pose (joint_verdicts)
 DTW_REFERENCES: tuple[str, ...] = ("own", "expert")  # the DTW baseline with and without enrolment
 
 
@@ -69,6 +70,7 @@ class SubnodeConfig:
     selection: str
     description: str
     param_changes: dict[str, Any] = field(default_factory=dict)
+    always_learn: bool = False  # enrol as a session does: every baseline learnt, whatever the rule says
 
     def model(self) -> SubnodeGWR:
         params = GWRParams().with_(**self.param_changes)
@@ -86,11 +88,13 @@ CONFIGS: tuple[SubnodeConfig, ...] = (
     SubnodeConfig("any_joint_window", "any_joint", "window",
                   "learn on any joint; select on the mean d_pose of the first 10 frames"),
     SubnodeConfig(IMPROVED, "any_joint", "user",
-                  "the product's configuration: learn on any joint; the known user follows their own "
-                  "subnodes; camera roll (up to 5°) measured on the standing first frame and held"),
+                  "the product's configuration: every baseline is learnt, as a session's enrolment and "
+                  "`coach feedback --baseline` learn it (the any_joint rule is what `triggered` reports); "
+                  "the known user follows their own subnodes; camera roll (up to 5°) measured on the "
+                  "standing first frame and held", always_learn=True),
     SubnodeConfig("no_roll", "any_joint", "user",
                   "as improved, without roll tolerance (max_roll_deg=0: the views have no camera roll)",
-                  {"max_roll_deg": 0.0}),
+                  {"max_roll_deg": 0.0}, always_learn=True),
 )
 
 
@@ -221,13 +225,16 @@ def joint_verdicts(score: SequenceScore, params: GWRParams) -> np.ndarray:
     The ground truth of ``speed`` (:mod:`sim.dataset`) is every joint that moves more than
     ``d_t,pose`` in the squat, since done too fast each is off its correct position at the same
     time; the coach follows the rep's own timing instead and says the rep is too fast, which
-    counts for the joints that move in it.
+    counts for the joints that move in it: more than ``MOVING_FACTOR`` times ``d_t,pose`` along the
+    trajectory followed. In the exercise a joint either stays put (the feet) or moves 18 px or
+    more; an estimator's trajectory also drifts the planted feet (MediaPipe's ankles and heels by
+    5-7 px as the knees bend), which is no motion of the exercise.
     """
     flagged = np.array([score.joints[name].flagged for name in JOINTS])
     if score.too_fast:
         inside = score.expected[score.in_rep]
         moved = np.linalg.norm(inside - score.expected[score.standing_frame], axis=-1).max(axis=0)
-        flagged |= moved > params.d_pose_px
+        flagged |= moved > MOVING_FACTOR * params.d_pose_px
     return flagged
 
 
@@ -264,8 +271,10 @@ def continual_learning(cfg: SubnodeConfig, obs: Source,
     enrolments: dict[str, Any] = {}
     for avatar in p.avatars:  # the expert first: its model is the trained network itself
         if avatar != p.expert:
-            result = learn(model, avatar, obs.baseline(avatar))
-            enrolments[avatar] = {"triggered": result.triggered,
+            baseline = obs.baseline(avatar)
+            rule = learn_rule(model, baseline)
+            result = learn(model, avatar, baseline, force=cfg.always_learn)
+            enrolments[avatar] = {"triggered": rule, "learnt": result.triggered,
                                   "first_frame_d_pose_px": round(result.first_frame_d_pose_px, 3),
                                   "selected_before": result.selected_user}
         at_learning[avatar], followed = score_all(avatar, "centered")
@@ -327,7 +336,7 @@ def run_experiments(protocol: Protocol | None = None, progress: Progress | None 
     table1, table2, predictions = motion_prediction(obs, progress)
     configs = {c.name: continual_learning(c, obs, progress) for c in CONFIGS}
     dtw = {ref: dtw_tables(obs, reference=ref, progress=progress) for ref in DTW_REFERENCES}
-    lifelike = lifelike_table(obs, config(IMPROVED).model, progress)
+    lifelike = lifelike_table(obs, config(IMPROVED).model, progress, always_learn=config(IMPROVED).always_learn)
     tables = {
         "source": obs.describe(),
         "protocol": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(p).items()},

@@ -67,8 +67,10 @@ def score_case(model: SubnodeGWR, case: LifelikeCase, reference: np.ndarray, use
 
 
 def lifelike_table(obs: Source, model_factory: Callable[[], SubnodeGWR],
-                   progress: Callable[[int], None] | None = None) -> dict[str, Any] | None:
-    """The lifelike table on ``obs``'s lifelike performances; None when it has none."""
+                   progress: Callable[[int], None] | None = None, *,
+                   always_learn: bool = False) -> dict[str, Any] | None:
+    """The lifelike table on ``obs``'s lifelike performances; None when it has none. With
+    ``always_learn`` every avatar's baseline is learnt (as a session enrols), else by Algorithm 2's rule."""
     cases = obs.lifelike()
     if not cases:
         return None
@@ -77,7 +79,7 @@ def lifelike_table(obs: Source, model_factory: Callable[[], SubnodeGWR],
     model = model_factory().fit(train)
     for avatar in p.avatars:
         if avatar != p.expert:
-            learn(model, avatar, obs.baseline(avatar))
+            learn(model, avatar, obs.baseline(avatar), force=always_learn)
     rows = []
     for case in cases:
         expert = case.avatar == p.expert

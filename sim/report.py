@@ -267,8 +267,10 @@ def findings_md(tables: dict[str, Any]) -> list[str]:
                    "Their bodies differ from the followed trajectory by more than d_t,pose = 5 px at some joints "
                    "(typically head and arms), so those joints are red in every execution, the correct one "
                    "included: the wrong subnode (or none) is picked on the first frame, the failure the paper "
-                   "reports for avatar 09. Fix: `learning_trigger='any_joint'` (learn when any first-frame joint "
-                   "exceeds d_t,pose) and `selection='user'` (the product knows who enrolled).")
+                   "reports for avatar 09. The product's configuration learns every baseline, as its sessions "
+                   "enrol (the `any_joint` rule, learn when any first-frame joint exceeds d_t,pose, still fires "
+                   "for only some of them through an estimator: a standing pose hides most of a body's "
+                   "proportions), with `selection='user'` (the product knows who enrolled).")
     imp = tables["configs"][IMPROVED]
     no_roll = tables["configs"].get("no_roll")
     if no_roll and "rotated" in imp["table4"]:

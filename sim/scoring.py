@@ -8,6 +8,7 @@ frame-locked one is measured as it is until then.
 """
 from __future__ import annotations
 
+import copy
 import inspect
 import logging
 from collections.abc import Callable
@@ -45,9 +46,17 @@ def follows_time(model: SubnodeGWR) -> bool:
 
 
 def learn(model: SubnodeGWR, user: str, baseline: np.ndarray, *, fps: float | None = DATASET_FPS,
-          stamps: np.ndarray | None = None) -> LearningResult:
-    """``model.learn_user`` on a baseline performance, with its timing when the model takes it."""
-    return model.learn_user(user, baseline, **_timing(model.learn_user, fps, stamps))
+          stamps: np.ndarray | None = None, force: bool = False) -> LearningResult:
+    """``model.learn_user`` on a baseline performance, with its timing when the model takes it;
+    ``force`` learns it whatever Algorithm 2's rule says (as a session's enrolment does)."""
+    extra = {"force": True} if force else {}
+    return model.learn_user(user, baseline, **_timing(model.learn_user, fps, stamps), **extra)
+
+
+def learn_rule(model: SubnodeGWR, baseline: np.ndarray) -> bool:
+    """Whether Algorithm 2's rule (the model's ``learning_trigger``) asks to learn this baseline:
+    learnt into a copy of the model, which is then dropped."""
+    return bool(learn(copy.deepcopy(model), "rule-check", baseline).triggered)
 
 
 @dataclass
