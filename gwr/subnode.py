@@ -35,6 +35,7 @@ logger = logging.getLogger(__name__)
 USER_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 EXERCISE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 SELECTIONS = ("first_frame", "user", "window")
+UNKNOWN_MARGIN_PX = 0.5  # selection="user": how much better another's subnodes must fit someone not enrolled
 TRIGGERS = ("mean", "any_joint")
 DEFAULT_FPS = 30.0  # also the frame rate of an exercise loaded from a file that did not store it
 MAX_FPS = 1000.0
@@ -130,8 +131,11 @@ class SubnodeGWR(GrowingNetwork):
     selection : {"first_frame", "user", "window"}, default="first_frame"
         How a performance picks parent or subnodes: ``"first_frame"`` is Algorithm 2 (smallest
         ``d_pose`` on the first frame over the parent and every user's subnodes); ``"user"`` uses
-        the given user's own subnodes when that user is enrolled (else falls back to
-        ``"first_frame"``); ``"window"`` takes the smallest mean ``d_pose`` over the first
+        the given user's own subnodes when that user is enrolled; anyone else follows the parent
+        unless another user's subnodes fit their first frame better by more than
+        ``UNKNOWN_MARGIN_PX`` (first-frame ``d_pose`` of one body's takes differs by up to about
+        that through an estimator, so among many enrolled bodies the nearest is often chance);
+        ``"window"`` takes the smallest mean ``d_pose`` over the first
         ``selection_window`` frames, which is less easily fooled by similar bodies.
     selection_window : int, default=10
     learning_trigger : {"mean", "any_joint"}, default="mean"
@@ -352,7 +356,10 @@ class SubnodeGWR(GrowingNetwork):
         errors = joint_errors(scaled.reshape((-1,) + obs.shape[1:]), expected.reshape((-1,) + firsts.shape[1:]), p)
         d = np.nanmean(mean_error(errors).reshape(n_c, window), axis=1)
         d = np.where(np.isnan(d), np.inf, d)
-        best = int(np.argmin(d))
+        if self.selection == "user" and cands[0][0] is None and len(cands) > 1:  # someone not enrolled
+            best = int(np.argmin(d + UNKNOWN_MARGIN_PX * (np.arange(n_c) > 0)))
+        else:
+            best = int(np.argmin(d))
         first = errors.reshape(n_c, window, -1)[best, 0]
         seen = ~np.isnan(first)
         worst = int(np.nanargmax(first)) if seen.any() else None

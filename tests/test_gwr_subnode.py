@@ -231,6 +231,30 @@ def test_selection_user_follows_the_given_users_own_subnodes(trained: SubnodeGWR
     assert trained.score(attempt, user="u04").selected_user is None  # first_frame ignores it
 
 
+def test_someone_not_enrolled_follows_the_parent_unless_another_users_subnodes_fit_clearly_better() -> None:
+    """selection="user": among many enrolled bodies the nearest first frame is often chance (the
+    expert seen by MediaPipe followed another avatar's subnodes 0.2 px nearer than the parent, and
+    its arms execution fell from 0.84 to 0.64); another's subnodes must fit by UNKNOWN_MARGIN_PX."""
+    from gwr.subnode import UNKNOWN_MARGIN_PX
+    twin = squat(EXPERT, jitter_px=1.0, seed=7)  # the expert's own body, enrolled as someone else
+    user_rule, first_rule = SubnodeGWR(selection="user").fit(squat(EXPERT)), SubnodeGWR().fit(squat(EXPERT))
+    for m in (user_rule, first_rule):
+        m.learn_user("twin", twin, force=True)
+        m.learn_user("uo", squat(OTHER), force=True)
+    nearer = 0
+    for seed in range(30):
+        take = squat(EXPERT, jitter_px=2.0, seed=20 + seed)
+        by_hand = {u: first_frame_d_pose(user_rule, take, poses[0]) for u, poses in user_rule.candidates()}
+        if not -UNKNOWN_MARGIN_PX < by_hand["twin"] - by_hand[None] < 0:
+            continue
+        nearer += 1  # the twin's subnodes fit this take's first frame a little better than the parent
+        chosen = user_rule.select(take)
+        assert chosen.user is None and chosen.d_pose_px == pytest.approx(by_hand[None])
+        assert first_rule.select(take).user == "twin"  # Algorithm 2: the nearest, however little
+    assert nearer >= 3
+    assert user_rule.select(squat(OTHER)).user == "uo"  # a body that is clearly theirs
+
+
 def test_would_follow_is_the_trajectory_select_chooses_scored_or_not() -> None:
     model = SubnodeGWR(selection="user").fit(squat(EXPERT))
     X = squat(TALL)[:1]
