@@ -178,11 +178,10 @@ def frame_intervals(stamps: np.ndarray, fps: float, max_gap_s: float) -> np.ndar
     return dt
 
 
-def held_departure(departure: np.ndarray, dt: np.ndarray, rate: float,
-                   start: np.ndarray | None = None) -> np.ndarray:
+def held_departure(departure: np.ndarray, dt: np.ndarray, rate: float) -> np.ndarray:
     """Each part's departure (n, P) held at the furthest it has reached, falling back by at most
     ``rate`` (share of the part's range a second) over ``dt`` (n,) seconds since each frame's
-    previous; ``start`` (P,) is the held value before the first frame (none: the first frame's own).
+    previous.
 
     A part weighs by how far it moved from standing (:mod:`gwr.phase`). On the way up the
     parts that went down with the squat come back towards standing, while a part in error may
@@ -195,10 +194,7 @@ def held_departure(departure: np.ndarray, dt: np.ndarray, rate: float,
     """
     d = np.asarray(departure, dtype=np.float64)
     clock = np.cumsum(dt)[:, None] * rate
-    lifted = d + clock
-    if start is not None:
-        lifted[0] = np.maximum(lifted[0], np.asarray(start, dtype=np.float64) - rate * dt[0] + clock[0])
-    return np.maximum(np.maximum.accumulate(lifted, axis=0) - clock, d)
+    return np.maximum(np.maximum.accumulate(d + clock, axis=0) - clock, d)
 
 
 def _weighted(w: np.ndarray, d: np.ndarray) -> np.ndarray:

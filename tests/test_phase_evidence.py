@@ -28,15 +28,14 @@ def test_a_held_departure_is_the_furthest_reached_falling_back_at_most_the_rate(
     stamps[40:] += 3.0
     dt = frame_intervals(stamps, 30.0, 1.0)
     assert dt[0] == 0.0 and dt[20] == dt[40] == pytest.approx(1.0 / 30.0)
-    for start in (None, np.full(5, 0.9)):
-        held = held_departure(departure, dt, 0.5, start)
-        h = departure[0] if start is None else np.maximum(departure[0], start - 0.5 * dt[0])
-        expected = [h]
-        for i in range(1, len(departure)):
-            h = np.maximum(departure[i], h - 0.5 * dt[i])
-            expected.append(h)
-        assert np.allclose(held, expected, rtol=0, atol=1e-12)
-        assert (held >= departure).all()
+    held = held_departure(departure, dt, 0.5)
+    h = departure[0]
+    expected = [h]
+    for i in range(1, len(departure)):
+        h = np.maximum(departure[i], h - 0.5 * dt[i])
+        expected.append(h)
+    assert np.allclose(held, expected, rtol=0, atol=1e-12)
+    assert (held >= departure).all() and (held > departure).any()
 
 
 def test_a_joint_the_standing_pose_lacks_is_measured_in_no_frame_and_the_phase_holds() -> None:
