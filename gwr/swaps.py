@@ -31,7 +31,6 @@ SWAP_GROUPS: dict[str, tuple[str, ...]] = {  # the pairs an estimator swaps toge
 SWAP_RATIO = 0.5  # swapped labels this much nearer the last frame (mean distance a joint) ...
 SWAP_GAIN_PX = 8.0  # ... and nearer by this much a pair: a swap, not the wobble
 MAX_SWAP_S = 1.0  # a labelling kept longer than this is the person's
-FACING_EVERY = 16  # the way the person faces is summed over one usual pose in this many (and every other)
 
 _LEFT = np.array([INDEX["L" + n] for names in SWAP_GROUPS.values() for n in names])
 _RIGHT = np.array([INDEX["R" + n] for names in SWAP_GROUPS.values() for n in names])
@@ -53,8 +52,6 @@ class SwapGuard:
         self.last = np.zeros((len(_LEFT), 2))
         self.seen = np.zeros(len(_LEFT), bool)
         self.since = np.full(len(SWAP_GROUPS), np.nan)
-        self.facing = np.zeros((len(_LEFT), 2))  # each pair's vector as given, summed over frames
-        self._count = 0  # usual poses taken (facing sums one in FACING_EVERY of them)
         self.swapped = 0  # frames with a group swapped back
         self._all_seen = self._swapping = False
 
@@ -63,15 +60,9 @@ class SwapGuard:
         (the same array when none is; a copy when one is)."""
         vector = _SIDES @ keypoints[:, :2]  # (pairs, 2) left minus right, in one call: this runs every pose
         every = keypoints[:, 2].min() > 0
-        if (self._all_seen and every and not self._swapping and np.einsum("ij,ij->i", vector, self.last).min() >= 0
-                and np.einsum("ij,ij->i", vector, self.facing).min() >= 0):
-            # the usual pose, every pair seen now and before, none turned round from the last frame
-            # nor from the way the person faces (a swapped pair's product is < 0): nothing to do
-            self.last = vector
-            self._count += 1
-            if not self._count % FACING_EVERY:
-                self.facing += vector
-            return keypoints
+        if self._all_seen and every and not self._swapping and np.einsum("ij,ij->i", vector, self.last).min() >= 0:
+            self.last = vector  # the usual pose, every pair seen now and before, none turned round (a
+            return keypoints  # swapped pair's product is < 0): nothing to do
         return self._turned(keypoints, vector, every, stamp)
 
     def _turned(self, keypoints: np.ndarray, vector: np.ndarray, every: bool, stamp: float) -> np.ndarray:
@@ -90,13 +81,7 @@ class SwapGuard:
             count = np.add.reduceat(both.astype(float), _STARTS)
             keep_g, cross_g = np.add.reduceat(keep, _STARTS), np.add.reduceat(cross, _STARTS)
             swap = (count > 0) & (cross_g < SWAP_RATIO * keep_g) & (keep_g - cross_g > SWAP_GAIN_PX * count)
-            if swap.any():
-                swap &= ~self._against_facing(vector, swap)
-            swap |= self._flipped(vector, both, count)
-            expired = stamp - self.since > MAX_SWAP_S  # kept too long: the person's labelling (they turned)
-            swap &= ~expired
-            if expired.any():  # ... and what they face from now on
-                self.facing[expired[_GROUP]] = 0.0
+            swap &= ~(stamp - self.since > MAX_SWAP_S)  # kept too long: the person's labelling
         self.since = np.where(swap, np.where(np.isnan(self.since), stamp, self.since), np.nan)
         self._swapping = bool(swap.any())
         if swap.any():
@@ -108,29 +93,7 @@ class SwapGuard:
         self.last = np.where(seen_now[:, None], vector, self.last)
         self.seen |= seen_now
         self._all_seen = bool(self.seen.all())
-        self.facing += np.where(seen_now[:, None], vector, 0.0)
         return kp
-
-    def _flipped(self, vector: np.ndarray, both: np.ndarray, count: np.ndarray) -> np.ndarray:
-        """(groups,) the groups whose pairs, as seen, point clearly the other way than the person has
-        faced (by ``SWAP_GAIN_PX`` a pair, along that direction): an estimator that took the person
-        for turned round flips every label at once, in no single frame's turn."""
-        groups = np.add.reduceat(np.where(both[:, None], vector, 0.0), _STARTS)
-        facing = np.add.reduceat(self.facing, _STARTS)
-        norm = np.linalg.norm(facing, axis=1)
-        return (norm > SWAP_GAIN_PX) & (np.einsum("ij,ij->i", groups, facing) < -SWAP_GAIN_PX * norm * count)
-
-    def _against_facing(self, vector: np.ndarray, swap: np.ndarray) -> np.ndarray:
-        """(groups,) which of the groups to be swapped back would then point the other way than the
-        person has faced over the frames so far (their vectors as given, summed, where that is clear
-        of the wobble, ``SWAP_GAIN_PX``): a person does not turn round within a rep. An estimator that
-        flips every label for a few frames (MediaPipe, a head bent far down at a squat's bottom,
-        took the person for turned round) and then gives them back right would read as a turn:
-        every group was swapped for ``MAX_SWAP_S``."""
-        groups = np.add.reduceat(vector, _STARTS)  # (groups, 2) as seen
-        facing = np.add.reduceat(self.facing, _STARTS)
-        clear = np.linalg.norm(facing, axis=1) > SWAP_GAIN_PX
-        return swap & clear & (np.einsum("ij,ij->i", -groups, facing) < 0)
 
 
 def update_many(guards: list[SwapGuard], keypoints: np.ndarray, stamps: list[float]) -> list[np.ndarray]:
@@ -146,18 +109,13 @@ def update_many(guards: list[SwapGuard], keypoints: np.ndarray, stamps: list[flo
     rows = [i for i, u in enumerate(usual) if u]
     if rows:
         lasts = np.array([guards[i].last for i in rows])
-        facings = np.array([guards[i].facing for i in rows])
-        kept = ((np.einsum("nij,nij->ni", vectors[rows], lasts).min(axis=1) >= 0)
-                & (np.einsum("nij,nij->ni", vectors[rows], facings).min(axis=1) >= 0)).tolist()
+        kept = (np.einsum("nij,nij->ni", vectors[rows], lasts).min(axis=1) >= 0).tolist()
         for i, k in zip(rows, kept):
             usual[i] = k
     out = []
     for i, g in enumerate(guards):
         if usual[i]:
             g.last = vectors[i]
-            g._count += 1
-            if not g._count % FACING_EVERY:
-                g.facing += vectors[i]
             out.append(keypoints[i])
         else:
             out.append(g._turned(keypoints[i], vectors[i].copy(), every[i], stamps[i]))

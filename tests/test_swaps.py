@@ -84,38 +84,6 @@ def test_a_swap_after_frames_with_the_pair_missing_is_found_against_where_it_was
     assert np.array_equal(np.array(out[35:]), kp[35:])
 
 
-def _all_sides_exchanged(frame: np.ndarray) -> np.ndarray:
-    out = frame.copy()
-    for names in SWAP_GROUPS.values():
-        for n in names:
-            out[INDEX["L" + n]], out[INDEX["R" + n]] = frame[INDEX["R" + n]], frame[INDEX["L" + n]]
-    return out
-
-
-@pytest.mark.parametrize("name", ["cdc_half_squat_home", "uiprmd_deep_squat_s02", "fitnessscape_back_squat_gym"])
-def test_every_label_flipped_for_a_few_frames_then_lost_then_right_is_put_back_and_then_left(name: str) -> None:
-    """MediaPipe, an avatar's head bent far down at the squat's bottom: the sides drawn together for
-    a frame, then every left and right label exchanged for 3 frames (the person taken for turned
-    round, through no single frame's turn of a pair), the person lost for a frame, then the labels
-    right again. Before, the flipped frames were given as seen and the right ones after the gap
-    were swapped for MAX_SWAP_S, every group of them."""
-    kp = load(name).keypoints[:120].copy()
-    attempt = kp.copy()
-    for names in SWAP_GROUPS.values():
-        for n in names:
-            left, right = INDEX["L" + n], INDEX["R" + n]
-            attempt[60, [left, right], :2] = (kp[60, left, :2] + kp[60, right, :2]) / 2.0
-    for i in range(61, 64):
-        attempt[i] = _all_sides_exchanged(kp[i])
-    attempt[64] = 0.0
-    fixed, _ = unswap_sequence(attempt, np.arange(len(kp)) / FPS)
-    assert np.array_equal(fixed[65:], kp[65:])  # right after the gap: given as seen
-    assert np.array_equal(fixed[:60], kp[:60])
-    body = [INDEX[side + n] for g in ("hips", "legs", "shoulders", "arms") for n in SWAP_GROUPS[g] for side in "LR"]
-    assert np.array_equal(fixed[61:64, body], kp[61:64, body])  # put back (a face seen from the side is a
-    # few pixels wide: its labels cannot be told and are left as seen)
-
-
 def test_coach_feedback_on_a_real_persons_own_rep_with_swapped_frames_flags_nothing_more() -> None:
     """Before the guard: 10-13 joints on each clip with the legs swapped in 10 % of the frames."""
     for name in ("cdc_half_squat_home", "fitnessscape_back_squat_gym", "uiprmd_deep_squat_s02"):
