@@ -198,6 +198,17 @@ class PhaseReference:
         the deepest step on): how deep a rep that turned back there went."""
         return float(np.interp(phase, self.states[: self._peak + 1], self._down, right=1.0))
 
+    def step_down(self, share: np.ndarray | float) -> np.ndarray:
+        """The step(s) where the trajectory first reaches ``share`` of its excursion on its way
+        down: :meth:`reach` the other way round."""
+        return np.interp(share, self._down, self.states[: self._peak + 1])
+
+    def held(self, departure: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+        """Frames' part departures (n, P) stamped ``stamps`` (n,) held as the tracker holds them
+        (:func:`gwr.parts.held_departure`, one frame at a time live)."""
+        p = self.params
+        return held_departure(departure, frame_intervals(stamps, self.fps, p.max_gap_s), p.hold_rate)
+
     def deepened(self, keypoints: np.ndarray, standing: np.ndarray, scale: float) -> np.ndarray:
         """The steps (n,) a rep's frames (n, 25, 3) that turned back short of the deepest step
         (``RepSpan.depth`` < 1) are judged at: each frame where the trajectory is as far along
@@ -211,7 +222,7 @@ class PhaseReference:
         deepest = np.nanmax(away, initial=0.0)
         share = np.nan_to_num(away / deepest if deepest > 0 else np.zeros_like(away))
         turn = int(np.nanargmax(away)) if np.isfinite(away).any() else len(away) - 1
-        down = np.interp(share, self._down, self.states[: self._peak + 1])
+        down = self.step_down(share)
         up = np.interp(-share, -self._up, self.states[self._peak:])
         return np.where(np.arange(len(share)) <= turn, down, up)
 
@@ -453,7 +464,7 @@ def align(reference: PhaseReference, keypoints: np.ndarray, standing: np.ndarray
     if n == 0:
         return Alignment(np.zeros(0), [], np.zeros(0, bool), np.zeros(0))
     disp, seen, departure = PartObserver(standing, scale, ref.part_range).displacements(kp)
-    departure = held_departure(departure, frame_intervals(t, ref.fps, ref.params.max_gap_s), ref.params.hold_rate)
+    departure = ref.held(departure, t)
     if around is None:
         costs, first = ref.costs(disp, seen, departure), ref._start_region
     else:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from gwr.parts import PartObserver, displacements, frame_intervals, held_departure
+from gwr.parts import PartObserver, displacements
 from gwr.phase_kernels import viterbi
 
 
@@ -58,8 +58,7 @@ def refine_many(refs: list[Any], keypoints: list[np.ndarray], standings: list[np
                 if len(k):
                     observer = PartObserver(standings[i], scales[i], ref.part_range)
                     disp, seen, departure = displacements(k, [observer] * len(k))
-                    dt = frame_intervals(stamps[i], ref.fps, ref.params.max_gap_s)
-                    measured.append((disp, seen, held_departure(departure, dt, ref.params.hold_rate)))
+                    measured.append((disp, seen, ref.held(departure, stamps[i])))
             disp, seen, departure = (np.concatenate(parts) for parts in zip(*measured))
             costs = window_costs(ref, disp, seen, departure, around, window_steps)
         bounds = np.cumsum([0] + [len(k) for k in kps])

@@ -184,7 +184,7 @@ def excursion_tempo(ref: Any, away: np.ndarray, times: np.ndarray) -> float | No
     t_low, t_high = (_crossing(away[:deepest + 1], times[:deepest + 1], level) for level in (low, high))
     if t_low is None or t_high is None or not t_high > t_low:
         return None
-    steps = np.interp([low, high], ref._down, ref.states[: ref._peak + 1])
+    steps = ref.step_down(np.array([low, high]))
     return float((steps[1] - steps[0]) / ref.fps / (t_high - t_low))
 
 
